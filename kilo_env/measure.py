@@ -1,0 +1,83 @@
+"""The paper's metrics (SPEC section 4) of one swarm of a :class:`SwarmSim`, from its true state."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kilo_env.core import SwarmSim
+from kilo_env.metrics import (
+    coverage_area,
+    estimation_errors,
+    network_metrics,
+    robots_in_roi,
+)
+
+COVER_RADIUS_M = 0.05
+"""The paper's coverage disk: 3 robot radii, ~half the communication range."""
+LINK_RANGE_M = 0.10
+"""The paper's link rule for the camera-estimated network: closer than 10 cm."""
+
+METRIC_KEYS = (
+    "time_s",
+    "z_gt",
+    "z_col",
+    "trueness_error",
+    "precision_error",
+    "accuracy_error",
+    "trueness_error_norm",
+    "precision_error_norm",
+    "accuracy_error_norm",
+    "spatial_trueness_error",
+    "spatial_precision_error",
+    "spatial_accuracy_error",
+    "spatial_trueness_error_norm",
+    "spatial_precision_error_norm",
+    "spatial_accuracy_error_norm",
+    "coverage_area_m2",
+    "mean_degree",
+    "giant_component",
+    "n_components",
+    "lambda2",
+    "robots_in_roi",
+    "robots_lost",
+)
+"""Keys of :func:`swarm_metrics` for every field; fields with a camera mapping (radial: the
+radius, ramp: the distance to the diagonal) add ``coordinate_{trueness,precision,accuracy}_error``
+[m^2] and ``coordinate_mean_m``."""
+
+
+def swarm_metrics(sim: SwarmSim, swarm: int = 0) -> dict[str, float]:
+    """All metrics of swarm ``swarm``. Errors are in sensor units^2 (``*_norm``: divided by the
+    field's variance over the ROI), coverage in m^2, counts as ints."""
+    field = sim.field
+    t = float(sim.time_s[swarm])
+    z_gt, var = field.z_gt(t), field.variance(t)
+    pos = sim.pos[swarm]
+    est = sim.estimate[swarm]
+    out: dict[str, float] = {"time_s": t, "z_gt": z_gt, "z_col": float(est.mean())}
+    spatial = field(pos, t)
+    for prefix, values in (("", est), ("spatial_", spatial)):
+        errors = estimation_errors(values, z_gt)
+        for name, value in zip(("trueness", "precision", "accuracy"), errors, strict=True):
+            out[f"{prefix}{name}_error"] = float(value)
+            out[f"{prefix}{name}_error_norm"] = float(value) / var
+    coord = field.spatial_coordinate(pos)
+    if coord is not None:
+        errors = estimation_errors(coord, field.gt_coordinate(t))
+        for name, value in zip(("trueness", "precision", "accuracy"), errors, strict=True):
+            out[f"coordinate_{name}_error"] = float(value)
+        out["coordinate_mean_m"] = float(coord.mean())
+    out["coverage_area_m2"] = float(coverage_area(pos, COVER_RADIUS_M))
+    net = network_metrics(pos, LINK_RANGE_M)
+    out["mean_degree"] = float(net["mean_degree"])
+    out["giant_component"] = int(net["giant_component"])
+    out["n_components"] = int(net["n_components"])
+    out["lambda2"] = float(net["lambda2"])
+    out["robots_in_roi"] = int(robots_in_roi(pos, field.roi_half_width_m))
+    out["robots_lost"] = sim.n_robots - out["giant_component"]
+    return out
+
+
+def radii(sim: SwarmSim, swarm: int = 0, center_m: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """Distances of the robots of one swarm to ``center_m`` [m] (the paper's Fig. 5a)."""
+    return np.hypot(*(sim.pos[swarm] - np.asarray(center_m)).T)

@@ -1,0 +1,107 @@
+"""What a Kilobot senses, as one flat, normalised float32 vector per robot.
+
+The layout (``n_signals = S``, ``max_neighbours = K``):
+
+========================= ====== =========================================================
+slot                      size   value
+========================= ====== =========================================================
+light                     1      light reading / 1023
+light_change              1      (reading - previous reading) / 1023, in [-1, 1]
+estimate                  1      own estimate / 1023
+clock                     1      robot time / episode length, in [0, 1]
+heard                     1      neighbours heard last step / K, clipped to 1
+last_motion               4      one-hot of the last motion primitive
+last_update               6      one-hot of the last estimate-update rule
+last_signal               S      one-hot of the last signal sent
+neighbour k (x K)         3 + S  present (0/1), distance estimate / r_comm (0 if absent,
+                                 at most ``DIST_MAX``), neighbour estimate / 1023, one-hot
+                                 of its signal; nearest first, zero-padded
+========================= ====== =========================================================
+
+No slot holds a position, a heading or the field: a robot does not know them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium import spaces
+
+from kilo_env.actions import N_MOTIONS, N_UPDATES
+from kilo_env.core import SwarmSim
+from kilo_env.fields import LIGHT_MAX
+
+DIST_MAX = 1.5
+"""Upper bound of the normalised distance slot (noise can push a reading past r_comm)."""
+
+
+@dataclass(frozen=True)
+class ObservationLayout:
+    """Slot offsets of the observation vector for ``n_signals`` and ``max_neighbours``."""
+
+    n_signals: int
+    max_neighbours: int
+
+    @property
+    def own_size(self) -> int:
+        return 5 + N_MOTIONS + N_UPDATES + self.n_signals
+
+    @property
+    def neighbour_size(self) -> int:
+        return 3 + self.n_signals
+
+    @property
+    def size(self) -> int:
+        return self.own_size + self.max_neighbours * self.neighbour_size
+
+    def names(self) -> list[str]:
+        """A name for every slot, e.g. ``"nb2_distance"``."""
+        own = ["light", "light_change", "estimate", "clock", "heard"]
+        own += [f"last_motion_{k}" for k in range(N_MOTIONS)]
+        own += [f"last_update_{k}" for k in range(N_UPDATES)]
+        own += [f"last_signal_{k}" for k in range(self.n_signals)]
+        for k in range(self.max_neighbours):
+            own += [f"nb{k}_present", f"nb{k}_distance", f"nb{k}_estimate"]
+            own += [f"nb{k}_signal_{s}" for s in range(self.n_signals)]
+        return own
+
+    def space(self) -> spaces.Box:
+        low = np.zeros(self.size, dtype=np.float32)
+        high = np.ones(self.size, dtype=np.float32)
+        low[1] = -1.0
+        nb = self.own_size + np.arange(self.max_neighbours) * self.neighbour_size
+        high[nb + 1] = DIST_MAX
+        return spaces.Box(low=low, high=high, dtype=np.float32)
+
+
+def build_observations(sim: SwarmSim, layout: ObservationLayout, horizon_s: float) -> np.ndarray:
+    """Observations of every robot of every swarm, ``(B, N, layout.size)`` float32."""
+    b, n = sim.n_swarms, sim.n_robots
+    k, s = layout.max_neighbours, layout.n_signals
+    out = np.zeros((b, n, layout.size), dtype=np.float32)
+    out[..., 0] = sim.light / LIGHT_MAX
+    out[..., 1] = (sim.light - sim.light_prev) / LIGHT_MAX
+    out[..., 2] = sim.estimate / LIGHT_MAX
+    out[..., 3] = np.minimum(sim.time_s / horizon_s, 1.0)[:, None]
+    out[..., 4] = np.minimum(sim.heard_count / k, 1.0)
+    o = 5
+    for size, column in ((N_MOTIONS, 0), (N_UPDATES, 1), (s, 2)):
+        _one_hot_into(out[..., o:o + size], sim.last_action[..., column])
+        o += size
+    nb = out[..., o:].reshape(b, n, k, layout.neighbour_size)
+    mask = sim.nb_mask
+    nb[..., 0] = mask
+    r_comm_mm = sim.config.r_comm_m * 1000.0
+    nb[..., 1] = np.where(mask, np.minimum(sim.nb_dist_mm / r_comm_mm, DIST_MAX), 0.0)
+    nb[..., 2] = np.where(mask, sim.nb_estimate / LIGHT_MAX, 0.0)
+    _one_hot_into(nb[..., 3:], sim.nb_signal, mask)
+    return out
+
+
+def _one_hot_into(dst: np.ndarray, index: np.ndarray, where: np.ndarray | None = None) -> None:
+    """Set ``dst[..., index] = 1`` (only where ``where``), ``dst`` zero on entry."""
+    hot = np.arange(dst.shape[-1]) == index[..., None]
+    if where is not None:
+        hot &= where[..., None]
+    dst[hot] = 1.0

@@ -1,0 +1,580 @@
+"""Rendering of a Kilobot swarm on its light field: RGB frames, a live window, animations.
+
+- :class:`Renderer` turns robot positions and estimates into an ``(S, S, 3)`` uint8 frame:
+  the field as a dim warm-grey background with its ground-truth mean contour
+  (``field == z_gt``, magenta) and the ROI square (dashed), links as thin lines, robots as
+  anti-aliased disks of their true radius coloured by their estimate (viridis over 0..1023),
+  a header ``t = 123 s`` and a colour bar. Robots outside the view are drawn clamped to its
+  edge with a red outline, so nobody vanishes. The background is computed once and reused
+  unless ``field.time_varying``.
+- :class:`HumanWindow` shows frames in a pygame window (imported lazily); on a headless
+  machine it warns once and does nothing.
+- :func:`save_animation` writes frames as a looping GIF, a PNG (the last frame) or, when
+  imageio with ffmpeg is installed, an MP4; atomically.
+
+Only numpy and pillow are needed at import time.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from .fields import LIGHT_MAX, ROI_HALF_WIDTH_M, Field, make_field
+
+__all__ = ["VIRIDIS_STOPS", "HumanWindow", "Renderer", "colormap", "save_animation"]
+
+VIRIDIS_STOPS = np.array(
+    [
+        (68, 1, 84),
+        (71, 45, 123),
+        (59, 82, 139),
+        (44, 114, 142),
+        (33, 145, 140),
+        (40, 174, 128),
+        (94, 201, 98),
+        (173, 220, 48),
+        (253, 231, 37),
+    ],
+    dtype=np.float64,
+)
+"""Nine evenly spaced stops of matplotlib's viridis (RGB, 0..255)."""
+
+_LUT_SIZE = 1024
+_LUT = np.stack(
+    [
+        np.interp(
+            np.linspace(0.0, 1.0, _LUT_SIZE),
+            np.linspace(0.0, 1.0, len(VIRIDIS_STOPS)),
+            VIRIDIS_STOPS[:, k],
+        )
+        for k in range(3)
+    ],
+    axis=-1,
+)
+_LUT_U8 = np.round(_LUT).astype(np.uint8)
+
+# Colours (RGB).
+_BG_DARK = np.array([16.0, 17.0, 22.0])
+_BG_SPAN = np.array([150.0, 140.0, 108.0])  # added at full light: a dim warm grey
+_CONTOUR = np.array([255.0, 70.0, 200.0])
+_ROI = (205, 205, 205)
+_LINK = (225, 230, 240)
+_OUTLINE = np.array([12.0, 12.0, 16.0])
+_OFF_VIEW = np.array([235.0, 25.0, 25.0])
+_TEXT = (240, 240, 240)
+
+
+def colormap(values: np.ndarray) -> np.ndarray:
+    """Viridis colours ``(..., 3)`` uint8 for light values ``(...)`` over 0..1023 (clipped)."""
+    v = np.nan_to_num(np.asarray(values, dtype=np.float64), nan=0.0)
+    idx = np.rint(np.clip(v, 0.0, LIGHT_MAX) * ((_LUT_SIZE - 1) / LIGHT_MAX)).astype(np.intp)
+    return _LUT_U8[idx]
+
+
+def _font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+    try:
+        return ImageFont.load_default(size=size)
+    except (TypeError, ValueError, OSError):  # old Pillow or no FreeType: the bitmap font
+        return ImageFont.load_default()
+
+
+def _positive(name: str, value: float) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    if value <= 0:
+        raise ValueError(f"{name} must be > 0, got {value!r}")
+    return float(value)
+
+
+class Renderer:
+    """Draws frames of a swarm on ``field``.
+
+    Args:
+        field: a :class:`~kilo_env.fields.Field` (or anything ``make_field`` accepts).
+        size_px: side of the square frame in pixels.
+        extent_m: the view is the square ``[-extent_m, extent_m]^2`` (+y up).
+        roi_half_width_m: half side of the ROI square that is outlined.
+        r_robot_m: robot radius; disks are drawn at this radius (at least 3 px).
+    """
+
+    def __init__(
+        self,
+        field: Any,
+        size_px: int = 480,
+        extent_m: float = 0.7,
+        roi_half_width_m: float = ROI_HALF_WIDTH_M,
+        r_robot_m: float = 0.0165,
+    ) -> None:
+        self.field: Field = make_field(field)
+        if isinstance(size_px, bool) or not isinstance(size_px, int | np.integer):
+            raise ValueError(f"size_px must be an integer, got {size_px!r}")
+        if not 64 <= int(size_px) <= 8192:
+            raise ValueError(f"size_px must be in [64, 8192], got {size_px}")
+        self.size_px = int(size_px)
+        self.extent_m = _positive("extent_m", extent_m)
+        self.roi_half_width_m = _positive("roi_half_width_m", roi_half_width_m)
+        self.r_robot_m = _positive("r_robot_m", r_robot_m)
+        self.px_per_m = self.size_px / (2.0 * self.extent_m)
+        self.r_robot_px = max(3.0, self.r_robot_m * self.px_per_m)
+
+        s = self.size_px
+        self._font = _font(max(10, round(s / 36)))
+        self._small_font = _font(max(9, round(s / 48)))
+        self._header_y = max(3, s // 120)
+
+        # Pixel-centre coordinates of the view, metres.
+        c = -self.extent_m + (np.arange(s) + 0.5) / self.px_per_m
+        xx, yy = np.meshgrid(c, -c)  # row 0 is the top (y = +extent)
+        self._grid = np.stack([xx, yy], axis=-1)
+
+        # Disk sprites: offsets of a (K, K) patch around each robot.
+        r = self.r_robot_px
+        self._patch = int(math.ceil(2.0 * r + 3.0))
+        self._offsets = np.arange(self._patch, dtype=np.float64) + 0.5
+
+        self._bg_key: float | None = None
+        self._bg_image: Image.Image | None = None
+        self._bg_array: np.ndarray | None = None
+
+    # ------------------------------------------------------------------ background
+
+    def background(self, t_s: float = 0.0) -> np.ndarray:
+        """The background (field, mean contour, ROI, colour bar) at time ``t_s``, a
+        read-only ``(S, S, 3)`` uint8 array. Cached: the same object is returned for every
+        ``t_s`` unless the field is time-varying (then for the same ``t_s`` only)."""
+        self._ensure_background(t_s)
+        assert self._bg_array is not None
+        return self._bg_array
+
+    def _ensure_background(self, t_s: float) -> Image.Image:
+        key = float(t_s) if self.field.time_varying else 0.0
+        if self._bg_image is None or self._bg_key != key:
+            arr = self._compute_background(key)
+            arr.setflags(write=False)
+            self._bg_array = arr
+            self._bg_image = Image.fromarray(arr)
+            self._bg_key = key
+        return self._bg_image
+
+    def _compute_background(self, t_s: float) -> np.ndarray:
+        s = self.size_px
+        values = np.asarray(self.field(self._grid, t_s), dtype=np.float64)
+        if values.shape != (s, s):
+            raise ValueError(
+                f"field {self.field.name!r} returned shape {values.shape} for a ({s}, {s}, 2) "
+                f"grid of points; expected ({s}, {s})"
+            )
+        values = np.clip(np.nan_to_num(values, nan=0.0), 0.0, LIGHT_MAX)
+        z = float(self.field.z_gt(t_s))
+        rgb = _BG_DARK + (values / LIGHT_MAX)[..., None] * _BG_SPAN
+
+        # Mean contour, anti-aliased: distance to the level set ~ |v - z| / |grad v| [px].
+        gy, gx = np.gradient(values)
+        grad = np.hypot(gx, gy)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dist = np.abs(values - z) / grad
+        alpha = np.where(grad > 1e-9, np.clip(1.4 - dist, 0.0, 1.0), 0.0) * 0.95
+        rgb += alpha[..., None] * (_CONTOUR - rgb)
+
+        # ROI outline, dashed (6 px on, 4 px off).
+        h = self.roi_half_width_m
+        lo = int(round((self.extent_m - h) * self.px_per_m))
+        hi = int(round((self.extent_m + h) * self.px_per_m)) - 1
+        dash = (np.arange(s) % 10) < 6
+        span = np.zeros(s, dtype=bool)
+        span[max(lo, 0) : min(hi, s - 1) + 1] = True
+        on = dash & span
+        for k in (lo, hi):
+            if 0 <= k < s:
+                rgb[k, on] = _ROI
+                rgb[on, k] = _ROI
+
+        img = Image.fromarray(np.clip(np.rint(rgb), 0, 255).astype(np.uint8))
+        self._draw_colorbar(img, z)
+        return np.array(img)
+
+    def _draw_colorbar(self, img: Image.Image, z: float) -> None:
+        s = self.size_px
+        w = max(6, s // 48)
+        height = int(s * 0.36)
+        x1 = s - max(6, s // 60)
+        x0 = x1 - w
+        y0 = self._header_y + max(14, s // 24)
+        y1 = y0 + height
+        column = colormap(np.linspace(LIGHT_MAX, 0.0, y1 - y0))
+        bar = np.broadcast_to(column[:, None, :], (y1 - y0, w, 3))
+        img.paste(Image.fromarray(np.ascontiguousarray(bar)), (x0, y0))
+        draw = ImageDraw.Draw(img)
+        draw.rectangle((x0 - 1, y0 - 1, x1, y1), outline=(200, 200, 200))
+        yz = y1 - 1 - round((y1 - y0 - 1) * min(max(z, 0.0), LIGHT_MAX) / LIGHT_MAX)
+        contour = tuple(int(c) for c in _CONTOUR)
+        draw.line((x0 - 4, yz, x1 + 3, yz), fill=contour, width=2)
+        font = self._small_font
+        for text, y, anchor in (("1023", y0, "rt"), ("0", y1, "rb"), ("mean", yz, "rm")):
+            draw.text((x0 - 6, y), text, fill=_TEXT, font=font, anchor=anchor, **self._stroke())
+
+    def _stroke(self) -> dict[str, Any]:
+        if isinstance(self._font, ImageFont.FreeTypeFont):
+            return {"stroke_width": 2, "stroke_fill": (0, 0, 0)}
+        return {}
+
+    # ------------------------------------------------------------------ frames
+
+    def to_pixels(self, positions: np.ndarray) -> np.ndarray:
+        """Continuous pixel coordinates ``(..., 2)`` (column, row) of ``positions`` [m]."""
+        p = np.asarray(positions, dtype=np.float64)
+        col = (p[..., 0] + self.extent_m) * self.px_per_m
+        row = (self.extent_m - p[..., 1]) * self.px_per_m
+        return np.stack([col, row], axis=-1)
+
+    def frame(
+        self,
+        positions: np.ndarray,
+        estimates: np.ndarray,
+        links: tuple[np.ndarray, np.ndarray] | np.ndarray | None = None,
+        t_s: float = 0.0,
+        title: str | None = None,
+    ) -> np.ndarray:
+        """An ``(S, S, 3)`` uint8 RGB frame.
+
+        Args:
+            positions: ``(N, 2)`` robot centres [m], finite.
+            estimates: ``(N,)`` the robots' estimates [sensor units], finite; the fill
+                colour (viridis over 0..1023, clipped).
+            links: linked pairs as ``(i, j)`` integer arrays of equal length (or an
+                ``(M, 2)`` array), indices into ``positions``; drawn as thin lines.
+            t_s: simulated time [s], shown in the header and used for time-varying fields.
+            title: optional text shown before the time.
+        """
+        pos, est, (li, lj) = self._validate(positions, estimates, links, t_s)
+        img = self._ensure_background(t_s).copy()
+        draw = ImageDraw.Draw(img)
+
+        s = self.size_px
+        r = self.r_robot_px
+        px = self.to_pixels(pos)
+        off_view = np.any(np.abs(pos) > self.extent_m, axis=1)
+        # Clamp robots beyond the view so that their whole disk sits at the edge.
+        lo, hi = r + 1.0, s - r - 1.0
+        px = np.where(off_view[:, None], np.clip(px, lo, hi), px)
+
+        if len(li):
+            a, b = px[li], px[lj]
+            for (xa, ya), (xb, yb) in zip(a.tolist(), b.tolist(), strict=True):
+                draw.line((xa, ya, xb, yb), fill=_LINK, width=1)
+
+        header = f"t = {float(t_s):.0f} s"
+        if title:
+            header = f"{title}   {header}"
+        draw.text((6, self._header_y), header, fill=_TEXT, font=self._font, **self._stroke())
+
+        out = np.array(img)
+        if len(pos):
+            self._draw_robots(out, px, colormap(est).astype(np.float32), off_view)
+        return out
+
+    def _draw_robots(
+        self, out: np.ndarray, px: np.ndarray, fill: np.ndarray, off_view: np.ndarray
+    ) -> None:
+        s = self.size_px
+        r = self.r_robot_px
+        k = self._patch
+        origin = np.floor(px - (k - 1) / 2.0).astype(np.int64)  # (N, 2) top-left col, row
+        dx = origin[:, 0, None] + self._offsets[None, :] - px[:, 0, None]  # (N, K)
+        dy = origin[:, 1, None] + self._offsets[None, :] - px[:, 1, None]
+        d = np.sqrt(dx[:, None, :] ** 2 + dy[:, :, None] ** 2)  # (N, K rows, K cols)
+        width = np.where(off_view, max(2.0, 0.3 * r), max(1.0, 0.18 * r))
+        outer = np.clip(r + 0.5 - d, 0.0, 1.0).astype(np.float32)
+        inner = np.clip(r - width[:, None, None] + 0.5 - d, 0.0, 1.0).astype(np.float32)
+        edge = np.where(off_view[:, None], _OFF_VIEW, _OUTLINE).astype(np.float32)
+        color = edge[:, None, None, :] + inner[..., None] * (
+            fill[:, None, None, :] - edge[:, None, None, :]
+        )
+        alpha = outer[..., None]
+        for n in range(len(px)):
+            c0, r0 = int(origin[n, 0]), int(origin[n, 1])
+            ca, cb = max(c0, 0), min(c0 + k, s)
+            ra, rb = max(r0, 0), min(r0 + k, s)
+            if ca >= cb or ra >= rb:
+                continue
+            sl = (slice(ra - r0, rb - r0), slice(ca - c0, cb - c0))
+            dst = out[ra:rb, ca:cb]
+            a = alpha[n][sl]
+            dst[...] = np.rint(dst + a * (color[n][sl] - dst)).astype(np.uint8)
+
+    def _validate(
+        self, positions: Any, estimates: Any, links: Any, t_s: Any
+    ) -> tuple[np.ndarray, np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        try:
+            pos = np.asarray(positions, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"positions must be a numeric (N, 2) array: {exc}") from None
+        if pos.ndim != 2 or pos.shape[1] != 2:
+            raise ValueError(f"positions must have shape (N, 2), got {pos.shape}")
+        bad = np.flatnonzero(~np.all(np.isfinite(pos), axis=1))
+        if len(bad):
+            raise ValueError(
+                f"positions must be finite; robots {bad[:10].tolist()}"
+                f"{' ...' if len(bad) > 10 else ''} have non-finite positions "
+                f"{pos[bad[:3]].tolist()}"
+            )
+        n = len(pos)
+        try:
+            est = np.asarray(estimates, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"estimates must be a numeric (N,) array: {exc}") from None
+        if est.shape != (n,):
+            raise ValueError(f"estimates must have shape ({n},) to match positions, got {est.shape}")
+        bad = np.flatnonzero(~np.isfinite(est))
+        if len(bad):
+            raise ValueError(
+                f"estimates must be finite; robots {bad[:10].tolist()} have non-finite estimates"
+            )
+        if isinstance(t_s, bool) or not isinstance(t_s, int | float | np.number):
+            raise ValueError(f"t_s must be a number, got {t_s!r}")
+        if not math.isfinite(float(t_s)):
+            raise ValueError(f"t_s must be finite, got {t_s!r}")
+        return pos, est, self._validate_links(links, n)
+
+    @staticmethod
+    def _validate_links(links: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
+        empty = np.zeros(0, dtype=np.intp)
+        if links is None:
+            return empty, empty
+        if isinstance(links, np.ndarray):
+            if links.size == 0:
+                return empty, empty
+            if links.ndim != 2 or links.shape[1] != 2:
+                raise ValueError(
+                    f"links must be a pair (i, j) of index arrays or an (M, 2) array, "
+                    f"got an array of shape {links.shape}"
+                )
+            parts = (links[:, 0], links[:, 1])
+        elif isinstance(links, tuple | list) and len(links) == 2:
+            parts = (np.asarray(links[0]), np.asarray(links[1]))
+        else:
+            raise ValueError(
+                f"links must be a pair (i, j) of index arrays or an (M, 2) array, got {links!r}"
+            )
+        i, j = parts
+        if i.shape != j.shape or i.ndim != 1:
+            raise ValueError(
+                f"links i and j must be 1-D arrays of the same length, got shapes "
+                f"{i.shape} and {j.shape}"
+            )
+        if i.size == 0:
+            return empty, empty
+        if i.dtype.kind not in "iu" or j.dtype.kind not in "iu":
+            raise ValueError(f"links must hold integer indices, got {i.dtype} and {j.dtype}")
+        i, j = i.astype(np.intp), j.astype(np.intp)
+        if min(i.min(), j.min()) < 0 or max(i.max(), j.max()) >= n:
+            raise ValueError(f"links must index robots 0..{n - 1}, got indices out of range")
+        return i, j
+
+
+# ---------------------------------------------------------------------- live window
+
+
+def _check_frame(frame: Any) -> np.ndarray:
+    arr = np.asarray(frame)
+    if arr.ndim != 3 or arr.shape[2] != 3 or arr.shape[0] < 1 or arr.shape[1] < 1:
+        raise ValueError(f"a frame must be an (H, W, 3) RGB array, got shape {arr.shape}")
+    if arr.dtype != np.uint8:
+        raise ValueError(f"a frame must have dtype uint8, got {arr.dtype}")
+    return arr
+
+
+def _no_display_reason() -> str | None:
+    if not sys.platform.startswith("linux"):
+        return None
+    if os.environ.get("SDL_VIDEODRIVER"):
+        return None
+    if os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"):
+        return None
+    return "no display (DISPLAY, WAYLAND_DISPLAY and SDL_VIDEODRIVER are unset)"
+
+
+class HumanWindow:
+    """A pygame window showing frames; opened on the first :meth:`show`.
+
+    On a machine without a display, without pygame, or when pygame cannot open a window,
+    it warns once (``RuntimeWarning``) and every call becomes a no-op. Closing the window
+    with its close button also turns it into a no-op.
+    """
+
+    def __init__(self, title: str = "kilo_env") -> None:
+        self.title = str(title)
+        self._pygame: Any = None
+        self._screen: Any = None
+        self._size: tuple[int, int] | None = None
+        self._disabled = False
+
+    @property
+    def is_open(self) -> bool:
+        """Whether a window is currently open."""
+        return self._screen is not None
+
+    @property
+    def disabled(self) -> bool:
+        """Whether the window gave up (headless, no pygame, closed by the user)."""
+        return self._disabled
+
+    def _disable(self, reason: str) -> None:
+        self._disabled = True
+        warnings.warn(
+            f"HumanWindow: cannot show frames ({reason}); rendering to the screen is disabled. "
+            "Use render_mode='rgb_array' or save_animation() instead.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+
+    def _open(self, size: tuple[int, int]) -> bool:
+        if self._pygame is None:
+            reason = _no_display_reason()
+            if reason is not None:
+                self._disable(reason)
+                return False
+            os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
+            try:
+                import pygame
+            except ImportError as exc:
+                self._disable(f"pygame is not installed: {exc}; pip install pygame")
+                return False
+            self._pygame = pygame
+        pygame = self._pygame
+        try:
+            if not pygame.display.get_init():
+                pygame.display.init()
+            self._screen = pygame.display.set_mode(size)
+            pygame.display.set_caption(self.title)
+        except Exception as exc:  # pygame.error and whatever a broken driver raises
+            self._screen = None
+            self._disable(f"pygame could not open a window: {exc}")
+            return False
+        self._size = size
+        return True
+
+    def show(self, frame: np.ndarray) -> None:
+        """Show one ``(H, W, 3)`` uint8 frame and pump the window's events."""
+        arr = _check_frame(frame)
+        if self._disabled:
+            return
+        size = (int(arr.shape[1]), int(arr.shape[0]))
+        if (self._screen is None or size != self._size) and not self._open(size):
+            return
+        pygame = self._pygame
+        try:
+            for event in pygame.event.get():
+                if event.type == pygame.QUIT:
+                    self.close()
+                    self._disabled = True
+                    return
+            surface = pygame.image.frombuffer(np.ascontiguousarray(arr).tobytes(), size, "RGB")
+            self._screen.blit(surface, (0, 0))
+            pygame.display.flip()
+        except Exception as exc:
+            self.close()
+            self._disable(f"pygame failed while drawing: {exc}")
+
+    def close(self) -> None:
+        """Close the window (safe to call any number of times)."""
+        if self._screen is not None and self._pygame is not None:
+            try:
+                self._pygame.display.quit()
+            except Exception:  # closing must never raise
+                pass
+        self._screen = None
+        self._size = None
+
+    def __enter__(self) -> HumanWindow:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:
+            pass
+
+
+# ---------------------------------------------------------------------- animations
+
+_SUFFIXES = (".gif", ".png", ".mp4")
+
+
+def _mp4_writer() -> Any:
+    try:
+        import imageio.v2 as iio
+        import imageio_ffmpeg  # noqa: F401  (the ffmpeg backend imageio needs)
+    except ImportError:
+        raise ValueError(
+            "writing .mp4 needs imageio with ffmpeg: pip install imageio imageio-ffmpeg "
+            "(or save as .gif)"
+        ) from None
+    return iio
+
+
+def save_animation(frames: list[np.ndarray], path: str | os.PathLike[str], fps: float = 10) -> Path:
+    """Write ``frames`` (``(H, W, 3)`` uint8, all the same shape) to ``path``; returns it.
+
+    ``.gif``: an animation looping forever at ``fps`` (consecutive identical frames are
+    merged into one longer frame by Pillow); ``.png``: the last frame; ``.mp4``: only if
+    imageio with ffmpeg is installed. The file is written to a temporary file in the same
+    directory and then moved into place, so a reader never sees a partial file. Parent
+    directories are created.
+    """
+    frames = list(frames)
+    if not frames:
+        raise ValueError("save_animation needs at least one frame, got an empty list")
+    arrays = [_check_frame(f) for f in frames]
+    shape = arrays[0].shape
+    for k, a in enumerate(arrays):
+        if a.shape != shape:
+            raise ValueError(f"all frames must have the same shape; frame 0 is {shape}, "
+                             f"frame {k} is {a.shape}")
+    if isinstance(fps, bool) or not isinstance(fps, int | float) or not math.isfinite(fps) or fps <= 0:
+        raise ValueError(f"fps must be a finite number > 0, got {fps!r}")
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in _SUFFIXES:
+        raise ValueError(f"path must end in one of {_SUFFIXES}, got {str(path)!r}")
+    iio = _mp4_writer() if suffix == ".mp4" else None
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{suffix}",
+                                    dir=path.parent)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        if suffix == ".gif":
+            images = [Image.fromarray(np.ascontiguousarray(a)) for a in arrays]
+            images[0].save(
+                tmp,
+                format="GIF",
+                save_all=True,
+                append_images=images[1:],
+                duration=max(1, round(1000.0 / fps)),
+                loop=0,
+            )
+        elif suffix == ".png":
+            Image.fromarray(np.ascontiguousarray(arrays[-1])).save(tmp, format="PNG")
+        else:
+            with iio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps) as writer:
+                for a in arrays:
+                    writer.append_data(a)
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path

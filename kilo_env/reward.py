@@ -1,0 +1,82 @@
+"""Dimensionless reward terms built from the paper's error metrics, with per-robot shares.
+
+Every term is a cost >= 0, computed for every swarm of the batch as per-robot shares
+``(B, N)`` that sum over the robots to the swarm's value:
+
+================== ==========================================================================
+accuracy           information-domain E_A / Var_ROI(field); share (z_i - z_gt)^2 / (N Var)
+trueness           E_T / Var; share (z_i - z_gt)(z_col - z_gt) / (N Var)
+precision          E_P / Var; share (z_i - z_col)^2 / (N Var)
+spatial_*          the same with z_i = the field at robot i's true position
+lost               fraction of robots outside the giant component of the 10 cm link graph
+outside_roi        fraction of robots outside the region of interest
+================== ==========================================================================
+
+The reward is ``-sum_k w_k * term_k``: per robot (``"local"``, shares) or the swarm's sum for
+every robot (``"shared"``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+
+from kilo_env.config import REWARD_TERMS
+from kilo_env.core import SwarmSim
+from kilo_env.metrics import connected_component_labels, error_shares
+
+
+def reward_shares(sim: SwarmSim, terms: tuple[str, ...] = REWARD_TERMS) -> dict[str, np.ndarray]:
+    """Per-robot shares ``(B, N)`` of the requested reward terms."""
+    field = sim.field
+    t = sim.time_s
+    z_gt = np.array([field.z_gt(float(tb)) for tb in t])[:, None] if field.time_varying else (
+        np.full((sim.n_swarms, 1), field.z_gt()))
+    var = np.array([field.variance(float(tb)) for tb in t])[:, None] if field.time_varying else (
+        np.full((sim.n_swarms, 1), field.variance()))
+    out: dict[str, np.ndarray] = {}
+    for prefix, values in (("", sim.estimate), ("spatial_", None)):
+        wanted = [f"{prefix}{name}" for name in ("trueness", "precision", "accuracy")]
+        if not any(w in terms for w in wanted):
+            continue
+        if values is None:
+            values = sim.true_field()
+        shares = error_shares(values, z_gt)
+        for name, share in zip(wanted, shares, strict=True):
+            if name in terms:
+                out[name] = share / var
+    n = sim.n_robots
+    if "lost" in terms:
+        out["lost"] = (~in_giant_component(sim)) / n
+    if "outside_roi" in terms:
+        h = field.roi_half_width_m
+        outside = np.any(np.abs(sim.pos) > h, axis=-1)
+        out["outside_roi"] = outside / n
+    return out
+
+
+def in_giant_component(sim: SwarmSim) -> np.ndarray:
+    """Whether each robot is in its swarm's largest link component, ``(B, N)`` bool
+    (ties go to the component with the smallest robot index)."""
+    b, n = sim.n_swarms, sim.n_robots
+    labels = connected_component_labels(sim.links.i, sim.links.j, b * n)
+    sizes = np.bincount(labels, minlength=b * n)[labels].reshape(b, n)
+    labels = labels.reshape(b, n)
+    biggest = sizes.max(axis=1, keepdims=True)
+    first = np.where(sizes == biggest, labels, b * n).min(axis=1, keepdims=True)
+    return labels == first
+
+
+def combine(shares: Mapping[str, np.ndarray], weights: Mapping[str, float]) -> np.ndarray:
+    """Per-robot reward ``(B, N)``: ``-sum_k w_k share_k`` over the weighted terms."""
+    total = None
+    for term, w in weights.items():
+        if w == 0.0:
+            continue
+        part = -w * shares[term]
+        total = part if total is None else total + part
+    if total is None:
+        first = next(iter(shares.values()))
+        return np.zeros_like(first)
+    return total
