@@ -173,17 +173,25 @@ class Renderer:
                 f"field {self.field.name!r} returned shape {values.shape} for a ({s}, {s}, 2) "
                 f"grid of points; expected ({s}, {s})"
             )
-        values = np.clip(np.nan_to_num(values, nan=0.0), 0.0, LIGHT_MAX)
+        values = np.clip(np.nan_to_num(values, nan=0.0), 0.0, LIGHT_MAX).astype(np.float32)
         z = float(self.field.z_gt(t_s))
-        rgb = _BG_DARK + (values / LIGHT_MAX)[..., None] * _BG_SPAN
 
         # Mean contour, anti-aliased: distance to the level set ~ |v - z| / |grad v| [px].
         gy, gx = np.gradient(values)
         grad = np.hypot(gx, gy)
         with np.errstate(divide="ignore", invalid="ignore"):
-            dist = np.abs(values - z) / grad
-        alpha = np.where(grad > 1e-9, np.clip(1.4 - dist, 0.0, 1.0), 0.0) * 0.95
-        rgb += alpha[..., None] * (_CONTOUR - rgb)
+            dist = np.abs(values - np.float32(z)) / grad
+        alpha = np.where(grad > 1e-6, np.clip(1.4 - dist, 0.0, 1.0), 0.0).astype(np.float32)
+        alpha *= 0.95
+
+        # Channel by channel (fast contiguous loops): dim warm grey, then the contour on top.
+        g = values * np.float32(1.0 / LIGHT_MAX)
+        rgb = np.empty((s, s, 3), dtype=np.uint8)
+        for c in range(3):  # every term stays within 0..255
+            ch = np.float32(_BG_DARK[c]) + g * np.float32(_BG_SPAN[c])
+            ch += alpha * (np.float32(_CONTOUR[c]) - ch)
+            ch += np.float32(0.5)
+            rgb[..., c] = ch
 
         # ROI outline, dashed (6 px on, 4 px off).
         h = self.roi_half_width_m
@@ -198,7 +206,7 @@ class Renderer:
                 rgb[k, on] = _ROI
                 rgb[on, k] = _ROI
 
-        img = Image.fromarray(np.clip(np.rint(rgb), 0, 255).astype(np.uint8))
+        img = Image.fromarray(rgb)
         self._draw_colorbar(img, z)
         return np.array(img)
 

@@ -8,7 +8,7 @@ accuracy           information-domain E_A / Var_ROI(field); share (z_i - z_gt)^2
 trueness           E_T / Var; share (z_i - z_gt)(z_col - z_gt) / (N Var)
 precision          E_P / Var; share (z_i - z_col)^2 / (N Var)
 spatial_*          the same with z_i = the field at robot i's true position
-lost               fraction of robots outside the giant component of the 10 cm link graph
+lost               fraction of robots outside the giant component of the r_comm link graph
 outside_roi        fraction of robots outside the region of interest
 ================== ==========================================================================
 
@@ -30,11 +30,13 @@ from kilo_env.metrics import connected_component_labels, error_shares
 def reward_shares(sim: SwarmSim, terms: tuple[str, ...] = REWARD_TERMS) -> dict[str, np.ndarray]:
     """Per-robot shares ``(B, N)`` of the requested reward terms."""
     field = sim.field
-    t = sim.time_s
-    z_gt = np.array([field.z_gt(float(tb)) for tb in t])[:, None] if field.time_varying else (
-        np.full((sim.n_swarms, 1), field.z_gt()))
-    var = np.array([field.variance(float(tb)) for tb in t])[:, None] if field.time_varying else (
-        np.full((sim.n_swarms, 1), field.variance()))
+    if field.time_varying:
+        times = [float(t) for t in sim.time_s]
+        z_gt = np.array([field.z_gt(t) for t in times])
+        var = np.array([field.variance(t) for t in times])[:, None]
+    else:
+        z_gt = np.full(sim.n_swarms, field.z_gt())
+        var = np.full((sim.n_swarms, 1), field.variance())
     out: dict[str, np.ndarray] = {}
     for prefix, values in (("", sim.estimate), ("spatial_", None)):
         wanted = [f"{prefix}{name}" for name in ("trueness", "precision", "accuracy")]
