@@ -206,8 +206,9 @@ class SwarmSim:
         for _ in range(cfg.substeps):
             th0 = self.heading
             th1 = th0 + omega * h
-            dx = np.where(turning, v / safe_omega * (np.sin(th1) - np.sin(th0)), v * h * np.cos(th0))
-            dy = np.where(turning, v / safe_omega * (np.cos(th0) - np.cos(th1)), v * h * np.sin(th0))
+            arc = v / safe_omega
+            dx = np.where(turning, arc * (np.sin(th1) - np.sin(th0)), v * h * np.cos(th0))
+            dy = np.where(turning, arc * (np.cos(th0) - np.cos(th1)), v * h * np.sin(th0))
             self.pos[..., 0] += dx
             self.pos[..., 1] += dy
             self.heading = np.mod(th1 + np.pi, 2 * np.pi) - np.pi

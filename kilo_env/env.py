@@ -163,7 +163,9 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
 
     def _actions_to_array(self, actions: dict[str, Any]) -> np.ndarray:
         if not isinstance(actions, dict):
-            raise ValueError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
+            raise ValueError(
+                f"actions must be a dict agent -> action, got {type(actions).__name__}"
+            )
         unknown = [a for a in actions if a not in self._index or a not in self.agents]
         if unknown:
             raise ValueError(f"actions for unknown or inactive agents: {unknown[:5]}")

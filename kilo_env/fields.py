@@ -200,7 +200,9 @@ class GaussianMixtureField(Field):
     def __post_init__(self) -> None:
         means = np.asarray(self.means_m, dtype=np.float64)
         if means.ndim != 2 or means.shape[1] != 2 or len(means) == 0:
-            raise ValueError(f"means_m must be a non-empty list of (x, y) pairs, got {self.means_m}")
+            raise ValueError(
+                f"means_m must be a non-empty list of (x, y) pairs, got {self.means_m}"
+            )
         if len(self.sigmas_m) != len(means) or len(self.weights) != len(means):
             raise ValueError(
                 f"sigmas_m ({len(self.sigmas_m)}) and weights ({len(self.weights)}) must have one "

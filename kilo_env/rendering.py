@@ -141,8 +141,8 @@ class Renderer:
         self._patch = int(math.ceil(2.0 * r + 3.0))
         self._offsets = np.arange(self._patch, dtype=np.float64) + 0.5
 
+        self._glyphs: dict[tuple[int, str], Any] = {}
         self._bg_key: float | None = None
-        self._bg_image: Image.Image | None = None
         self._bg_array: np.ndarray | None = None
 
     # ------------------------------------------------------------------ background
@@ -155,15 +155,13 @@ class Renderer:
         assert self._bg_array is not None
         return self._bg_array
 
-    def _ensure_background(self, t_s: float) -> Image.Image:
+    def _ensure_background(self, t_s: float) -> None:
         key = float(t_s) if self.field.time_varying else 0.0
-        if self._bg_image is None or self._bg_key != key:
+        if self._bg_array is None or self._bg_key != key:
             arr = self._compute_background(key)
             arr.setflags(write=False)
             self._bg_array = arr
-            self._bg_image = Image.fromarray(arr)
             self._bg_key = key
-        return self._bg_image
 
     def _compute_background(self, t_s: float) -> np.ndarray:
         s = self.size_px
@@ -181,7 +179,7 @@ class Renderer:
         grad = np.hypot(gx, gy)
         with np.errstate(divide="ignore", invalid="ignore"):
             dist = np.abs(values - np.float32(z)) / grad
-        alpha = np.where(grad > 1e-6, np.clip(1.4 - dist, 0.0, 1.0), 0.0).astype(np.float32)
+        alpha = np.where(grad > 1e-6, np.clip(1.6 - dist, 0.0, 1.0), 0.0).astype(np.float32)
         alpha *= 0.95
 
         # Channel by channel (fast contiguous loops): dim warm grey, then the contour on top.
@@ -206,34 +204,27 @@ class Renderer:
                 rgb[k, on] = _ROI
                 rgb[on, k] = _ROI
 
-        img = Image.fromarray(rgb)
-        self._draw_colorbar(img, z)
-        return np.array(img)
+        self._draw_colorbar(rgb, z)
+        return rgb
 
-    def _draw_colorbar(self, img: Image.Image, z: float) -> None:
+    def _draw_colorbar(self, out: np.ndarray, z: float) -> None:
         s = self.size_px
         w = max(6, s // 48)
-        height = int(s * 0.36)
-        x1 = s - max(6, s // 60)
+        x1 = s - max(6, s // 60)  # exclusive
         x0 = x1 - w
         y0 = self._header_y + max(14, s // 24)
-        y1 = y0 + height
-        column = colormap(np.linspace(LIGHT_MAX, 0.0, y1 - y0))
-        bar = np.broadcast_to(column[:, None, :], (y1 - y0, w, 3))
-        img.paste(Image.fromarray(np.ascontiguousarray(bar)), (x0, y0))
-        draw = ImageDraw.Draw(img)
-        draw.rectangle((x0 - 1, y0 - 1, x1, y1), outline=(200, 200, 200))
+        y1 = y0 + int(s * 0.36)  # exclusive
+        frame = (200, 200, 200)
+        out[y0 - 1 : y1 + 1, x0 - 1 : x1 + 1] = frame
+        out[y0:y1, x0:x1] = colormap(np.linspace(LIGHT_MAX, 0.0, y1 - y0))[:, None, :]
         yz = y1 - 1 - round((y1 - y0 - 1) * min(max(z, 0.0), LIGHT_MAX) / LIGHT_MAX)
-        contour = tuple(int(c) for c in _CONTOUR)
-        draw.line((x0 - 4, yz, x1 + 3, yz), fill=contour, width=2)
-        font = self._small_font
-        for text, y, anchor in (("1023", y0, "rt"), ("0", y1, "rb"), ("mean", yz, "rm")):
-            draw.text((x0 - 6, y), text, fill=_TEXT, font=font, anchor=anchor, **self._stroke())
-
-    def _stroke(self) -> dict[str, Any]:
-        if isinstance(self._font, ImageFont.FreeTypeFont):
-            return {"stroke_width": 2, "stroke_fill": (0, 0, 0)}
-        return {}
+        out[max(yz - 1, 0) : yz + 1, x0 - 4 : x1 + 3] = _CONTOUR.astype(np.uint8)
+        small = self._small_font
+        for text, y in (("1023", y0), ("0", y1), ("mean", yz)):
+            width = self._text_width(text, small)
+            height = self._text_height(small)
+            top = min(max(y - height // 2, 0), s - height)
+            self._draw_text(out, x0 - 6 - width, top, text, small)
 
     # ------------------------------------------------------------------ frames
 
@@ -264,8 +255,9 @@ class Renderer:
             title: optional text shown before the time.
         """
         pos, est, (li, lj) = self._validate(positions, estimates, links, t_s)
-        img = self._ensure_background(t_s).copy()
-        draw = ImageDraw.Draw(img)
+        self._ensure_background(t_s)
+        assert self._bg_array is not None
+        out = self._bg_array.copy()
 
         s = self.size_px
         r = self.r_robot_px
@@ -276,48 +268,109 @@ class Renderer:
         px = np.where(off_view[:, None], np.clip(px, lo, hi), px)
 
         if len(li):
-            a, b = px[li], px[lj]
-            for (xa, ya), (xb, yb) in zip(a.tolist(), b.tolist(), strict=True):
-                draw.line((xa, ya, xb, yb), fill=_LINK, width=1)
-
+            self._draw_links(out, px[li], px[lj])
         header = f"t = {float(t_s):.0f} s"
         if title:
             header = f"{title}   {header}"
-        draw.text((6, self._header_y), header, fill=_TEXT, font=self._font, **self._stroke())
-
-        out = np.array(img)
+        self._draw_text(out, 6, self._header_y, header)
         if len(pos):
             self._draw_robots(out, px, colormap(est).astype(np.float32), off_view)
         return out
 
+    def _draw_links(self, out: np.ndarray, a: np.ndarray, b: np.ndarray) -> None:
+        """1-px segments from ``a`` to ``b`` ``(M, 2)`` [px], blended at 65 % opacity."""
+        s = self.size_px
+        d = b - a
+        n = np.ceil(np.abs(d).max(axis=1)).astype(np.int64) + 1  # samples per segment
+        seg = np.repeat(np.arange(len(a)), n)
+        start = np.cumsum(n) - n
+        step = np.arange(int(n.sum())) - start[seg]
+        t = step / np.maximum(n - 1, 1)[seg]
+        cols = np.floor(a[seg, 0] + t * d[seg, 0]).astype(np.intp)
+        rows = np.floor(a[seg, 1] + t * d[seg, 1]).astype(np.intp)
+        inside = (cols >= 0) & (cols < s) & (rows >= 0) & (rows < s)
+        rows, cols = rows[inside], cols[inside]
+        dst = out[rows, cols].astype(np.float32)
+        out[rows, cols] = (dst + 0.65 * (np.asarray(_LINK, np.float32) - dst) + 0.5).astype(
+            np.uint8
+        )
+
+    def _glyph(self, ch: str, font: Any) -> tuple[np.ndarray, np.ndarray, int, int, float]:
+        """Cached sprite of one character: fill and halo alpha masks, offsets, advance."""
+        key = (id(font), ch)
+        cached = self._glyphs.get(key)
+        if cached is not None:
+            return cached
+        left, top, right, bottom = font.getbbox(ch)
+        pad = 2
+        w, h = max(1, right - left) + 2 * pad, max(1, bottom - top) + 2 * pad
+        img = Image.new("L", (w, h), 0)
+        ImageDraw.Draw(img).text((pad - left, pad - top), ch, fill=255, font=font)
+        fill = np.asarray(img, dtype=np.float32) / 255.0
+        halo = fill.copy()  # a 2-px dark halo keeps text readable on any background
+        for dy in range(-pad, pad + 1):
+            for dx in range(-pad, pad + 1):
+                if dx * dx + dy * dy <= pad * pad + 1:
+                    halo = np.maximum(halo, np.roll(np.roll(fill, dy, axis=0), dx, axis=1))
+        glyph = (fill, np.minimum(1.0, 1.5 * halo), left - pad, top - pad, font.getlength(ch))
+        if len(self._glyphs) < 1024:
+            self._glyphs[key] = glyph
+        return glyph
+
+    def _text_width(self, text: str, font: Any) -> int:
+        return int(round(sum(self._glyph(ch, font)[4] for ch in text)))
+
+    @staticmethod
+    def _text_height(font: Any) -> int:
+        left, top, right, bottom = font.getbbox("0")
+        return bottom
+
+    def _draw_text(self, out: np.ndarray, x: float, y: int, text: str, font: Any = None) -> None:
+        """White text with a dark halo at pen position ``(x, y)`` (top-left), in place."""
+        font = self._font if font is None else font
+        s = self.size_px
+        placed = []
+        for ch in text:
+            glyph = self._glyph(ch, font)
+            placed.append((int(round(x)) + glyph[2], y + glyph[3], glyph))
+            x += glyph[4]
+        white = np.asarray(_TEXT, dtype=np.float32)
+        for layer in (1, 0):  # all halos first, then all fills
+            for gx, gy, glyph in placed:
+                mask = glyph[layer]
+                h, w = mask.shape
+                ca, cb, ra, rb = max(gx, 0), min(gx + w, s), max(gy, 0), min(gy + h, s)
+                if ca >= cb or ra >= rb:
+                    continue
+                m = mask[ra - gy : rb - gy, ca - gx : cb - gx, None]
+                dst = out[ra:rb, ca:cb].astype(np.float32)
+                target = white if layer == 0 else np.float32(0.0)
+                out[ra:rb, ca:cb] = (dst + m * (target - dst) + 0.5).astype(np.uint8)
+
     def _draw_robots(
         self, out: np.ndarray, px: np.ndarray, fill: np.ndarray, off_view: np.ndarray
     ) -> None:
+        """Anti-aliased disks with an outline (red when off view), all robots at once."""
         s = self.size_px
         r = self.r_robot_px
         k = self._patch
-        origin = np.floor(px - (k - 1) / 2.0).astype(np.int64)  # (N, 2) top-left col, row
+        origin = np.floor(px - (k - 1) / 2.0).astype(np.intp)  # (N, 2) top-left col, row
         dx = origin[:, 0, None] + self._offsets[None, :] - px[:, 0, None]  # (N, K)
         dy = origin[:, 1, None] + self._offsets[None, :] - px[:, 1, None]
         d = np.sqrt(dx[:, None, :] ** 2 + dy[:, :, None] ** 2)  # (N, K rows, K cols)
         width = np.where(off_view, max(2.0, 0.3 * r), max(1.0, 0.18 * r))
         outer = np.clip(r + 0.5 - d, 0.0, 1.0).astype(np.float32)
         inner = np.clip(r - width[:, None, None] + 0.5 - d, 0.0, 1.0).astype(np.float32)
-        edge = np.where(off_view[:, None], _OFF_VIEW, _OUTLINE).astype(np.float32)
-        color = edge[:, None, None, :] + inner[..., None] * (
-            fill[:, None, None, :] - edge[:, None, None, :]
-        )
-        alpha = outer[..., None]
-        for n in range(len(px)):
-            c0, r0 = int(origin[n, 0]), int(origin[n, 1])
-            ca, cb = max(c0, 0), min(c0 + k, s)
-            ra, rb = max(r0, 0), min(r0 + k, s)
-            if ca >= cb or ra >= rb:
-                continue
-            sl = (slice(ra - r0, rb - r0), slice(ca - c0, cb - c0))
-            dst = out[ra:rb, ca:cb]
-            a = alpha[n][sl]
-            dst[...] = np.rint(dst + a * (color[n][sl] - dst)).astype(np.uint8)
+        rows = np.broadcast_to(origin[:, 1, None, None] + np.arange(k)[None, :, None], d.shape)
+        cols = np.broadcast_to(origin[:, 0, None, None] + np.arange(k)[None, None, :], d.shape)
+        keep = (outer > 0) & (rows >= 0) & (rows < s) & (cols >= 0) & (cols < s)
+        n_idx = np.broadcast_to(np.arange(len(px))[:, None, None], d.shape)[keep]
+        rows, cols, a, f = rows[keep], cols[keep], outer[keep, None], inner[keep, None]
+        edge = np.where(off_view[:, None], _OFF_VIEW, _OUTLINE).astype(np.float32)[n_idx]
+        color = edge + f * (fill[n_idx] - edge)
+        dst = out[rows, cols].astype(np.float32)
+        # Robots never overlap, so each disk pixel is written once (later robots win ties).
+        out[rows, cols] = (dst + a * (color - dst) + 0.5).astype(np.uint8)
 
     def _validate(
         self, positions: Any, estimates: Any, links: Any, t_s: Any
@@ -341,7 +394,9 @@ class Renderer:
         except (TypeError, ValueError) as exc:
             raise ValueError(f"estimates must be a numeric (N,) array: {exc}") from None
         if est.shape != (n,):
-            raise ValueError(f"estimates must have shape ({n},) to match positions, got {est.shape}")
+            raise ValueError(
+                f"estimates must have shape ({n},) to match positions, got {est.shape}"
+            )
         bad = np.flatnonzero(~np.isfinite(est))
         if len(bad):
             raise ValueError(
@@ -549,9 +604,12 @@ def save_animation(frames: list[np.ndarray], path: str | os.PathLike[str], fps: 
     shape = arrays[0].shape
     for k, a in enumerate(arrays):
         if a.shape != shape:
-            raise ValueError(f"all frames must have the same shape; frame 0 is {shape}, "
-                             f"frame {k} is {a.shape}")
-    if isinstance(fps, bool) or not isinstance(fps, int | float) or not math.isfinite(fps) or fps <= 0:
+            raise ValueError(
+                f"all frames must have the same shape; frame 0 is {shape}, frame {k} is {a.shape}"
+            )
+    if isinstance(fps, bool) or not isinstance(fps, int | float) or not math.isfinite(fps):
+        raise ValueError(f"fps must be a finite number > 0, got {fps!r}")
+    if fps <= 0:
         raise ValueError(f"fps must be a finite number > 0, got {fps!r}")
     path = Path(path)
     suffix = path.suffix.lower()
@@ -560,8 +618,9 @@ def save_animation(frames: list[np.ndarray], path: str | os.PathLike[str], fps: 
     iio = _mp4_writer() if suffix == ".mp4" else None
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{suffix}",
-                                    dir=path.parent)
+    fd, tmp_name = tempfile.mkstemp(
+        prefix=f".{path.stem}.", suffix=f".tmp{suffix}", dir=path.parent
+    )
     os.close(fd)
     tmp = Path(tmp_name)
     try:

@@ -1,0 +1,3 @@
+from kilo_env.cli import main
+
+raise SystemExit(main())
