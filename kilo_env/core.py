@@ -24,8 +24,11 @@ from kilo_env.config import SwarmConfig
 from kilo_env.fields import LIGHT_MAX
 from kilo_env.neighbours import Pairs, pairs_within
 
-CONTACT_PASSES = 30
+CONTACT_PASSES = 500
 """Most contact-resolution passes per substep; passes stop as soon as no pair overlaps."""
+CONTACT_RELAXATION = 1.5
+"""Over-relaxation of the simultaneous (Jacobi) contact pushes: a jam of 40 robots settles in
+~8 passes instead of ~100 at 1.0; below 2 the passes do not oscillate."""
 CONTACT_TOLERANCE_M = 1e-9
 
 
@@ -58,9 +61,10 @@ class SwarmSim:
     def __init__(self, config: SwarmConfig, n_swarms: int = 1, max_neighbours: int = 8):
         if not isinstance(config, SwarmConfig):
             raise ValueError(f"config must be a SwarmConfig, got {type(config).__name__}")
-        if not isinstance(n_swarms, int | np.integer) or n_swarms < 1:
+        if isinstance(n_swarms, bool) or not isinstance(n_swarms, int | np.integer) or n_swarms < 1:
             raise ValueError(f"n_swarms must be an integer >= 1, got {n_swarms!r}")
-        if not isinstance(max_neighbours, int | np.integer) or max_neighbours < 1:
+        if (isinstance(max_neighbours, bool) or not isinstance(max_neighbours, int | np.integer)
+                or max_neighbours < 1):
             raise ValueError(f"max_neighbours must be an integer >= 1, got {max_neighbours!r}")
         self.config = config
         self.field = config.field
@@ -234,7 +238,7 @@ class SwarmSim:
             coincident = dist < 1e-12
             unit = np.where(coincident[:, None], np.array([1.0, 0.0]),
                             d / np.where(coincident, 1.0, dist)[:, None])
-            push = unit * (0.5 * (overlap + CONTACT_TOLERANCE_M))[:, None]
+            push = unit * (0.5 * CONTACT_RELAXATION * (overlap + CONTACT_TOLERANCE_M))[:, None]
             ih, jh = i[hit], j[hit]
             for axis in (0, 1):
                 flat[:, axis] += np.bincount(ih, push[:, axis], n_flat)

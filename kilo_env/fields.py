@@ -6,8 +6,9 @@ region of interest (ROI, the paper's 0.9 m x 0.9 m arena centred at the origin) 
 variance over the ROI that normalises the error metrics. Closed forms are used where they
 exist (``radial`` with its default radius, ``ramp``); everything else uses composite
 Gauss-Legendre quadrature (``QUAD_PANELS`` x ``QUAD_ORDER`` points per axis; for smooth
-fields the error is at round-off level, for piecewise-linear ones with a kink it is below
-1e-6 relative, see ``tests/test_fields.py``).
+fields the error is at round-off level; for piecewise-linear ones with a kink inside the ROI
+it is ~1e-8 relative for the cone and ~1e-5 for the ramp, whose kink cuts panels diagonally;
+see ``tests/test_fields.py``).
 """
 
 from __future__ import annotations
@@ -56,6 +57,8 @@ class Field:
     name: str = "field"
     time_varying: bool = False
     roi_half_width_m: float = ROI_HALF_WIDTH_M
+    quad_panels: int = QUAD_PANELS
+    """Quadrature panels per axis; time-varying fields use fewer, as they integrate every step."""
 
     def values(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
         """Light at ``points`` ``(..., 2)`` [m] and time ``t_s`` [s], shape ``(...)``."""
@@ -65,7 +68,7 @@ class Field:
         return self.values(np.asarray(points, dtype=np.float64), t_s)
 
     def _quadrature_stats(self, t_s: float) -> tuple[float, float]:
-        pts, w = _quadrature_grid(self.roi_half_width_m, QUAD_PANELS, QUAD_ORDER)
+        pts, w = _quadrature_grid(self.roi_half_width_m, self.quad_panels, QUAD_ORDER)
         v = np.asarray(self.values(pts, t_s), dtype=np.float64)
         if v.shape != (len(pts),):
             raise ValueError(
@@ -80,7 +83,11 @@ class Field:
 
     def _stats(self, t_s: float) -> tuple[float, float]:
         if self.time_varying:
-            return self._quadrature_stats(t_s)
+            last = getattr(self, "_last_stats", None)
+            if last is None or last[0] != t_s:
+                last = (t_s, self._quadrature_stats(t_s))
+                object.__setattr__(self, "_last_stats", last)
+            return last[1]
         cached = getattr(self, "_cached_stats", None)
         if cached is None:
             cached = self._closed_form_stats() or self._quadrature_stats(0.0)
@@ -304,6 +311,7 @@ class MovingSourceField(Field):
     period_s: float = 600.0
     time_varying: bool = True
     name: str = "moving"
+    quad_panels: int = 24
 
     def __post_init__(self) -> None:
         if not isinstance(self.base, Field):

@@ -1,0 +1,134 @@
+"""The paper's control experiments and a random baseline, as decentralised policies.
+
+- :class:`IndividualController` -- the individualistic control experiment: no communication
+  (the neighbour slots are never read), a random walk without connectivity rule while
+  averaging its own samples for ``t_sw`` samples, then CBPT towards its own estimate
+  (``Update.HOLD``: the estimate is frozen). Signal: always 0.
+- :class:`DiffusionController` -- the diffusion reference: a pure random walk forever.
+  **Estimate choice**: it keeps a running mean of its own samples (``SAMPLE_RESTART`` on the
+  first step, then ``SAMPLE_MEAN``), i.e. the individualistic exploration that never
+  switches, so its information-domain metrics are meaningful. Signal: always 0.
+- :class:`RandomPolicy` -- uniform over the MultiDiscrete action ``[4, 6, n_signals]``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from baselines.motion import CBPT, CBPTParams, _check_int, random_walk
+from baselines.obs import ObsView, SlotIndex
+from baselines.policy import action_nvec, check_observations
+from kilo_env.actions import Update
+from kilo_env.observation import ObservationLayout
+
+__all__ = ["DiffusionController", "IndividualController", "RandomPolicy"]
+
+
+def _layout(layout: ObservationLayout | None) -> ObservationLayout:
+    layout = ObservationLayout(4, 8) if layout is None else layout
+    if not isinstance(layout, ObservationLayout):
+        raise ValueError(f"layout must be an ObservationLayout, got {type(layout).__name__}")
+    return layout
+
+
+def _n_agents(n_agents: Any) -> int:
+    if not isinstance(n_agents, int | np.integer) or isinstance(n_agents, bool) or n_agents < 0:
+        raise ValueError(f"n_agents must be an integer >= 0, got {n_agents!r}")
+    return int(n_agents)
+
+
+class _RandomWalkSampler:
+    """Random walk with a running mean of own samples; shared by the two controllers."""
+
+    def __init__(self, layout: ObservationLayout | None):
+        self.layout = _layout(layout)
+        self._index = SlotIndex.of(self.layout)
+        self.reset(None, 0)
+
+    def reset(self, seed: int | None, n_agents: int) -> None:
+        self.n_agents = _n_agents(n_agents)
+        self.rng = np.random.default_rng(seed)
+        self.samples_taken = np.zeros(self.n_agents, dtype=np.int64)
+
+    def _view(self, observations: np.ndarray) -> ObsView:
+        obs = check_observations(observations, self.n_agents, self.layout.size)
+        # r_comm is irrelevant: no neighbour slot is read.
+        return ObsView(obs, self._index, 1.0)
+
+    def _sample_update(self, robots: np.ndarray) -> np.ndarray:
+        update = np.where(self.samples_taken == 0, Update.SAMPLE_RESTART, Update.SAMPLE_MEAN)
+        self.samples_taken[robots] += 1
+        return update.astype(np.int64)
+
+
+class IndividualController(_RandomWalkSampler):
+    """The individualistic control experiment (see the module docstring).
+
+    Args:
+        t_sw: own samples (= steps) of the exploring random walk [paper: 20, 80, 170].
+        cbpt: CBPT parameters (the paper's defaults).
+        layout: the env's observation layout (default: the env's default layout).
+    """
+
+    def __init__(self, t_sw: int = 80, cbpt: CBPTParams | None = None,
+                 layout: ObservationLayout | None = None):
+        _check_int("t_sw", t_sw, 0)
+        self.t_sw = int(t_sw)
+        self.cbpt_params = CBPTParams() if cbpt is None else cbpt
+        if not isinstance(self.cbpt_params, CBPTParams):
+            raise ValueError(f"cbpt must be a CBPTParams, got {type(cbpt).__name__}")
+        super().__init__(layout)
+
+    def reset(self, seed: int | None, n_agents: int) -> None:
+        super().reset(seed, n_agents)
+        self.cbpt = CBPT(self.cbpt_params, self.n_agents)
+
+    @property
+    def exploring(self) -> np.ndarray:
+        """Which robots are still exploring (a copy)."""
+        return self.samples_taken < self.t_sw
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        v = self._view(observations)
+        n = self.n_agents
+        u = self.rng.random((n, 2))  # walk, turn side
+        explore = self.samples_taken < self.t_sw
+        update = np.where(explore, self._sample_update(explore), Update.HOLD).astype(np.int64)
+        motion = random_walk(u[:, 0])
+        exploit = ~explore
+        motion[exploit] = self.cbpt.step(exploit, v.light, v.estimate, u[:, 1])[exploit]
+        return np.stack([motion, update, np.zeros(n, dtype=np.int64)], axis=1)
+
+
+class DiffusionController(_RandomWalkSampler):
+    """Pure random walk (FORWARD 1/2, LEFT 1/4, RIGHT 1/4), no connectivity rule; the estimate
+    is a running mean of own samples (see the module docstring)."""
+
+    def __init__(self, layout: ObservationLayout | None = None):
+        super().__init__(layout)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        self._view(observations)  # validates the shape
+        n = self.n_agents
+        u = self.rng.random(n)
+        update = self._sample_update(np.ones(n, dtype=bool))
+        return np.stack([random_walk(u), update, np.zeros(n, dtype=np.int64)], axis=1)
+
+
+class RandomPolicy:
+    """Uniformly random actions over ``MultiDiscrete([4, 6, n_signals])``."""
+
+    def __init__(self, layout: ObservationLayout | None = None):
+        self.layout = _layout(layout)
+        self.nvec = action_nvec(self.layout)
+        self.reset(None, 0)
+
+    def reset(self, seed: int | None, n_agents: int) -> None:
+        self.n_agents = _n_agents(n_agents)
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        check_observations(observations, self.n_agents, self.layout.size)
+        return self.rng.integers(0, self.nvec, size=(self.n_agents, 3), dtype=np.int64)

@@ -1,0 +1,154 @@
+"""Motion behaviours shared by the controllers: the random walk and consensus-based
+phototaxis (CBPT), both vectorised over robots with per-robot state in numpy arrays.
+
+Every function takes its random numbers as arguments (uniforms in [0, 1), one per robot), so
+the caller draws a fixed-size block per step and robot ``i``'s behaviour never depends on
+another robot's row.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from kilo_env.actions import Motion
+
+__all__ = ["CBPT", "CBPTParams", "random_walk"]
+
+
+def random_walk(u: np.ndarray) -> np.ndarray:
+    """One random-walk step per robot from uniforms ``u``: FORWARD with probability 1/2,
+    LEFT 1/4, RIGHT 1/4 [FW]. Returns int64 motions."""
+    return np.where(u < 0.5, Motion.FORWARD,
+                    np.where(u < 0.75, Motion.LEFT, Motion.RIGHT)).astype(np.int64)
+
+
+@dataclass(frozen=True)
+class CBPTParams:
+    """Consensus-based phototaxis [paper; FW]. Light quantities in sensor units, times in
+    control steps."""
+
+    stop_band: float = 50.0
+    """Stop and stay while ``|s - ref| <`` this [FW: 50]."""
+    change_threshold: float = 20.0
+    """The light "really changed" when ``|s - s_last| >`` this [FW: 20]."""
+    turn_steps: int = 2
+    """Length of every turn [steps] (FW: ~2 s; one step = dt_s = 1 s by default)."""
+    forward_after_turn_steps: int = 1
+    """Forward steps that follow the turn made because the error rose ("turn right, then go
+    forward") [FW: a forward burst after the turn]."""
+    lost_steps: int = 40
+    """Consecutive unchanged-light forward steps before a random turn [FW: 40]."""
+    p_turn_right: float = 180.0 / 256.0
+    """Probability that the random turn goes right (else left) [FW: byte draw < 180]."""
+
+    def __post_init__(self) -> None:
+        _check_nonneg("stop_band", self.stop_band)
+        _check_nonneg("change_threshold", self.change_threshold)
+        _check_int("turn_steps", self.turn_steps, 1)
+        _check_int("forward_after_turn_steps", self.forward_after_turn_steps, 0)
+        _check_int("lost_steps", self.lost_steps, 1)
+        if not _is_number(self.p_turn_right) or not 0.0 <= self.p_turn_right <= 1.0:
+            raise ValueError(f"p_turn_right must be a number in [0, 1], got {self.p_turn_right!r}")
+
+
+class CBPT:
+    """Per-robot CBPT state machine for ``n`` robots (only the robots passed as ``active``
+    advance).
+
+    Each active step, for a robot with light ``s`` and reference ``ref`` (its estimate):
+
+    1. if a turn is under way it continues (then the forward steps that follow it);
+    2. else if ``e = |s - ref| < stop_band``: STOP;
+    3. else if ``|s - s_last| > change_threshold``: remember ``s``; FORWARD if ``e`` fell
+       below the last remembered error, else RIGHT for ``turn_steps`` steps then FORWARD for
+       ``forward_after_turn_steps``; remember ``e``; the unchanged count restarts;
+    4. else FORWARD and count; once ``lost_steps`` such steps were counted, a random turn
+       (RIGHT with ``p_turn_right`` else LEFT) for ``turn_steps`` steps, and the count restarts.
+
+    A robot's first active step after :meth:`start` remembers its current ``s`` and ``e``.
+    """
+
+    def __init__(self, params: CBPTParams, n: int):
+        self.params = params
+        self.n = n
+        self.fresh = np.ones(n, dtype=bool)
+        self.s_last = np.zeros(n)
+        self.e_last = np.zeros(n)
+        self.unchanged = np.zeros(n, dtype=np.int64)
+        self.turn_left = np.zeros(n, dtype=np.int64)
+        self.turn_motion = np.full(n, int(Motion.RIGHT), dtype=np.int64)
+        self.forward_left = np.zeros(n, dtype=np.int64)
+
+    def start(self, robots: np.ndarray) -> None:
+        """(Re)start CBPT for the robots in the bool mask ``robots`` (state cleared)."""
+        self.fresh[robots] = True
+        self.unchanged[robots] = 0
+        self.turn_left[robots] = 0
+        self.forward_left[robots] = 0
+
+    def step(self, active: np.ndarray, s: np.ndarray, ref: np.ndarray,
+             u_turn: np.ndarray) -> np.ndarray:
+        """Motions ``(n,)`` int64 for the bool mask ``active`` (STOP elsewhere); ``s`` light and
+        ``ref`` reference [sensor units], ``u_turn`` uniforms for the random-turn side."""
+        p = self.params
+        e = np.abs(s - ref)
+        init = active & self.fresh
+        self.s_last[init] = s[init]
+        self.e_last[init] = e[init]
+        self.fresh[init] = False
+
+        motion = np.full(self.n, int(Motion.STOP), dtype=np.int64)
+        turning = active & (self.turn_left > 0)
+        motion[turning] = self.turn_motion[turning]
+        self.turn_left[turning] -= 1
+        forward_tail = active & ~turning & (self.forward_left > 0)
+        motion[forward_tail] = Motion.FORWARD
+        self.forward_left[forward_tail] -= 1
+
+        free = active & ~turning & ~forward_tail
+        in_band = free & (e < p.stop_band)
+        # motion already STOP for in_band robots
+        decide = free & ~in_band
+        changed = decide & (np.abs(s - self.s_last) > p.change_threshold)
+        better = changed & (e < self.e_last)
+        worse = changed & ~better
+        motion[better] = Motion.FORWARD
+        motion[worse] = Motion.RIGHT
+        self._begin_turn(worse, Motion.RIGHT, p.forward_after_turn_steps)
+        self.s_last[changed] = s[changed]
+        self.e_last[changed] = e[changed]
+        self.unchanged[changed] = 0
+
+        same = decide & ~changed
+        lost = same & (self.unchanged >= p.lost_steps)
+        walk_on = same & ~lost
+        motion[walk_on] = Motion.FORWARD
+        self.unchanged[walk_on] += 1
+        side = np.where(u_turn < p.p_turn_right, Motion.RIGHT, Motion.LEFT).astype(np.int64)
+        motion[lost] = side[lost]
+        self._begin_turn(lost, side, 0)
+        self.unchanged[lost] = 0
+        return motion
+
+    def _begin_turn(self, robots: np.ndarray, motion, forward_steps: int) -> None:
+        """The current step is the first of ``turn_steps`` turning steps."""
+        self.turn_left[robots] = self.params.turn_steps - 1
+        self.turn_motion[robots] = np.broadcast_to(motion, (self.n,))[robots]
+        self.forward_left[robots] = forward_steps
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
+        value, bool) and np.isfinite(value)
+
+
+def _check_nonneg(name: str, value) -> None:
+    if not _is_number(value) or value < 0:
+        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+
+
+def _check_int(name: str, value, low: int) -> None:
+    if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")

@@ -1,0 +1,42 @@
+"""The ``kilo-env`` command line."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+
+import pytest
+from PIL import Image
+
+from kilo_env.cli import main
+
+
+def test_run_writes_gif_picture_and_metrics(tmp_path, capsys):
+    out = tmp_path / "o"
+    assert main(["run", "--robots", "10", "--steps", "12", "--frame-every", "3",
+                 "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "accuracy_error" in printed and "giant_component" in printed
+    with Image.open(out / "episode.gif") as gif:
+        assert gif.n_frames == 1 + 12 // 3
+    with open(out / "metrics.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 13
+    assert float(rows[-1]["time_s"]) == 12.0
+    assert Image.open(out / "final.png").size[0] > 100
+    assert sorted(p.name for p in out.iterdir()) == ["episode.gif", "final.png", "metrics.csv"]
+
+
+@pytest.mark.parametrize("args", [["run", "--robots", "0"], ["run", "--field", "nope"],
+                                  ["run", "--steps", "x"], []])
+def test_bad_arguments_exit_with_usage_error(args):
+    with pytest.raises(SystemExit) as err:
+        main(args)
+    assert err.value.code == 2
+
+
+def test_module_entry_point_help():
+    res = subprocess.run([sys.executable, "-m", "kilo_env", "run", "--help"],
+                         capture_output=True, text=True, check=True)
+    assert "--robots" in res.stdout and "--field" in res.stdout
