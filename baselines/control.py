@@ -19,7 +19,7 @@ import numpy as np
 
 from baselines.motion import CBPT, CBPTParams, _check_int, random_walk
 from baselines.obs import ObsView, SlotIndex
-from baselines.policy import action_nvec, check_observations
+from baselines.policy import action_nvec, check_observations, policy_rng
 from kilo_env.actions import Update
 from kilo_env.observation import ObservationLayout
 
@@ -42,6 +42,8 @@ def _n_agents(n_agents: Any) -> int:
 class _RandomWalkSampler:
     """Random walk with a running mean of own samples; shared by the two controllers."""
 
+    rng_stream = 0
+
     def __init__(self, layout: ObservationLayout | None):
         self.layout = _layout(layout)
         self._index = SlotIndex.of(self.layout)
@@ -49,7 +51,7 @@ class _RandomWalkSampler:
 
     def reset(self, seed: int | None, n_agents: int) -> None:
         self.n_agents = _n_agents(n_agents)
-        self.rng = np.random.default_rng(seed)
+        self.rng = policy_rng(seed, self.rng_stream)
         self.samples_taken = np.zeros(self.n_agents, dtype=np.int64)
 
     def _view(self, observations: np.ndarray) -> ObsView:
@@ -71,6 +73,8 @@ class IndividualController(_RandomWalkSampler):
         cbpt: CBPT parameters (the paper's defaults).
         layout: the env's observation layout (default: the env's default layout).
     """
+
+    rng_stream = 2
 
     def __init__(self, t_sw: int = 80, cbpt: CBPTParams | None = None,
                  layout: ObservationLayout | None = None):
@@ -106,6 +110,8 @@ class DiffusionController(_RandomWalkSampler):
     """Pure random walk (FORWARD 1/2, LEFT 1/4, RIGHT 1/4), no connectivity rule; the estimate
     is a running mean of own samples (see the module docstring)."""
 
+    rng_stream = 3
+
     def __init__(self, layout: ObservationLayout | None = None):
         super().__init__(layout)
 
@@ -127,7 +133,7 @@ class RandomPolicy:
 
     def reset(self, seed: int | None, n_agents: int) -> None:
         self.n_agents = _n_agents(n_agents)
-        self.rng = np.random.default_rng(seed)
+        self.rng = policy_rng(seed, 4)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         check_observations(observations, self.n_agents, self.layout.size)

@@ -56,13 +56,14 @@ import numpy as np
 
 from baselines.motion import CBPT, CBPTParams, _check_int, _check_nonneg, _is_number, random_walk
 from baselines.obs import ObsView, SlotIndex
-from baselines.policy import check_observations
+from baselines.policy import check_observations, policy_rng
 from kilo_env.actions import Motion, Update
 from kilo_env.observation import ObservationLayout
 
 __all__ = ["DISTANCE_RULES", "WEIGHTS", "PaperController", "PaperParams", "Phase", "Signal"]
 
 DISTANCE_RULES = ("nearest", "last")
+RNG_STREAM = 1
 WEIGHTS = ("paper", "firmware")
 
 
@@ -210,7 +211,7 @@ class PaperController:
             raise ValueError(f"n_agents must be an integer >= 0, got {n_agents!r}")
         n = int(n_agents)
         self.n_agents = n
-        self.rng = np.random.default_rng(seed)
+        self.rng = policy_rng(seed, RNG_STREAM)
         self._phase = np.full(n, int(Phase.DISPERSING), dtype=np.int64)
         self.samples_taken = np.zeros(n, dtype=np.int64)
         self.iterations = np.zeros(n, dtype=np.int64)

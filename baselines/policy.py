@@ -23,6 +23,7 @@ __all__ = [
     "act_dict",
     "action_nvec",
     "check_observations",
+    "policy_rng",
     "run_episode",
     "stack_observations",
 ]
@@ -41,6 +42,16 @@ class Policy(Protocol):
         """Actions ``(n_agents, 3)`` int64 (motion, update, signal) for the stacked float32
         observations ``(n_agents, obs_dim)``."""
         ...
+
+
+def policy_rng(seed: int | None, stream: int) -> np.random.Generator:
+    """The policy's generator for ``seed``: its own stream (``[seed, stream]``), so that a
+    policy and an env reset with the same seed do not draw the same numbers."""
+    if seed is None:
+        return np.random.default_rng()
+    if not isinstance(seed, int | np.integer) or isinstance(seed, bool):
+        raise ValueError(f"seed must be an integer or None, got {seed!r}")
+    return np.random.default_rng([int(seed), int(stream)])
 
 
 def action_nvec(layout: ObservationLayout) -> np.ndarray:

@@ -30,6 +30,8 @@ CONTACT_RELAXATION = 1.5
 """Over-relaxation of the simultaneous (Jacobi) contact pushes: a jam of 40 robots settles in
 ~8 passes instead of ~100 at 1.0; below 2 the passes do not oscillate."""
 CONTACT_TOLERANCE_M = 1e-9
+CONTACT_MARGIN_M = 0.002
+"""Extra search radius of the contact candidate list [m]."""
 
 
 class SwarmSim:
@@ -126,13 +128,15 @@ class SwarmSim:
         self.signal[idx] = 0
         self.last_action[idx] = 0
         self.steps[idx] = 0
-        self._resolve_contacts()
-        self._sense(idx)
+        pos = self.pos[idx]
+        resolve_contacts(pos, cfg.radius_m)
+        self.pos[idx] = pos
+        self._sense_light(idx)
         self.light_prev[idx] = self.light[idx]
         self.estimate[idx] = self.light[idx]
         self.sample_count[idx] = 1
-        # The first messages carry the initialised estimates.
-        self._sense_messages()
+        # The first messages carry the initialised estimates; the other swarms keep theirs.
+        self._sense_messages(idx)
 
     # ------------------------------------------------------------------ step
     def check_actions(self, actions: np.ndarray) -> np.ndarray:
@@ -168,7 +172,8 @@ class SwarmSim:
         self._move(a[..., 0])
         self.last_action[:] = a
         self.steps += 1
-        self._sense()
+        self._sense_light()
+        self._sense_messages()
 
     # ------------------------------------------------------------------ estimates
     def _update_estimates(self, rule: np.ndarray) -> None:
@@ -216,55 +221,32 @@ class SwarmSim:
             self.pos[..., 0] += dx
             self.pos[..., 1] += dy
             self.heading = np.mod(th1 + np.pi, 2 * np.pi) - np.pi
-            self._resolve_contacts()
-
-    def _resolve_contacts(self) -> None:
-        """Push overlapping disks apart along their centre line until none overlaps."""
-        diameter = 2.0 * self.config.radius_m
-        flat = self.pos.reshape(-1, 2)  # a view: updates land in self.pos
-        cand = pairs_within(self.pos, diameter + 0.002)
-        if cand.n == 0:
-            return
-        i, j = cand.i, cand.j
-        n_flat = len(flat)
-        for _ in range(CONTACT_PASSES):
-            d = flat[i] - flat[j]
-            dist = np.hypot(d[:, 0], d[:, 1])
-            overlap = diameter - dist
-            hit = overlap > CONTACT_TOLERANCE_M
-            if not hit.any():
-                return
-            d, dist, overlap = d[hit], dist[hit], overlap[hit]
-            coincident = dist < 1e-12
-            unit = np.where(coincident[:, None], np.array([1.0, 0.0]),
-                            d / np.where(coincident, 1.0, dist)[:, None])
-            push = unit * (0.5 * CONTACT_RELAXATION * (overlap + CONTACT_TOLERANCE_M))[:, None]
-            ih, jh = i[hit], j[hit]
-            for axis in (0, 1):
-                flat[:, axis] += np.bincount(ih, push[:, axis], n_flat)
-                flat[:, axis] -= np.bincount(jh, push[:, axis], n_flat)
+            resolve_contacts(self.pos, cfg.radius_m)
 
     # ------------------------------------------------------------------ sensing
-    def _sense(self, swarms: np.ndarray | None = None) -> None:
+    def _sense_light(self, swarms: np.ndarray | None = None) -> None:
+        """A noisy light reading for every robot of ``swarms`` (default all)."""
         cfg = self.config
-        sel = slice(None) if swarms is None else swarms
-        t = float(self.time_s[0]) if swarms is None else 0.0
-        if cfg.field.time_varying and swarms is None:
-            vals = np.stack([cfg.field(self.pos[b], float(self.time_s[b]))
-                             for b in range(self.n_swarms)])
-        else:
-            vals = cfg.field(self.pos[sel], t)
+        idx = np.arange(self.n_swarms) if swarms is None else swarms
+        vals = self._field_at(self.pos[idx], self.time_s[idx])
         noisy = vals + cfg.light_noise * self.rng.standard_normal(vals.shape)
-        self.light_prev[sel] = self.light[sel]
-        self.light[sel] = np.clip(noisy, 0.0, LIGHT_MAX)
-        if swarms is None:
-            self._sense_messages()
+        self.light_prev[idx] = self.light[idx]
+        self.light[idx] = np.clip(noisy, 0.0, LIGHT_MAX)
 
-    def _sense_messages(self) -> None:
-        """Deliver this step's messages and fill the neighbour tables."""
+    def _field_at(self, pos: np.ndarray, times: np.ndarray) -> np.ndarray:
+        if self.field.time_varying:
+            return np.stack([self.field(p, float(t)) for p, t in zip(pos, times, strict=True)])
+        return self.field(pos)
+
+    def _sense_messages(self, swarms: np.ndarray | None = None) -> None:
+        """Deliver this step's messages to the robots of ``swarms`` (default all) and fill
+        their neighbour tables; refresh the true link list."""
         cfg = self.config
-        b, n, k = self.n_swarms, self.n_robots, self.max_neighbours
-        self.links = links = pairs_within(self.pos, cfg.r_comm_m)
+        n, k = self.n_robots, self.max_neighbours
+        idx = np.arange(self.n_swarms) if swarms is None else swarms
+        m = len(idx)
+        links = pairs_within(self.pos[idx], cfg.r_comm_m)
+        self.links = links if swarms is None else pairs_within(self.pos, cfg.r_comm_m)
         recv = np.concatenate([links.i, links.j])
         send = np.concatenate([links.j, links.i])
         dist_mm = np.concatenate([links.dist, links.dist]) * 1000.0
@@ -272,36 +254,29 @@ class SwarmSim:
         noise = self.rng.standard_normal(recv.shape) * cfg.distance_noise_mm
         recv, send = recv[got], send[got]
         dist_mm = np.maximum(dist_mm[got] + noise[got], cfg.min_distance_mm)
-        est = self.estimate.reshape(-1)
-        n_flat = b * n
-        self.heard_count = np.bincount(recv, minlength=n_flat).reshape(b, n)
-        self.heard_sum = np.bincount(recv, est[send], minlength=n_flat).reshape(b, n)
+        est = self.estimate[idx].reshape(-1)
+        n_flat = m * n
+        self.heard_count[idx] = np.bincount(recv, minlength=n_flat).reshape(m, n)
+        self.heard_sum[idx] = np.bincount(recv, est[send], minlength=n_flat).reshape(m, n)
         order = np.lexsort((dist_mm, recv))
         recv, send, dist_mm = recv[order], send[order], dist_mm[order]
-        first = np.searchsorted(recv, recv, side="left")
-        rank = np.arange(len(recv)) - first
+        rank = np.arange(len(recv)) - np.searchsorted(recv, recv, side="left")
         keep = rank < k
         slot = recv[keep] * k + rank[keep]
+        sender = send[keep]
         mask = np.zeros(n_flat * k, dtype=bool)
         mask[slot] = True
-        self.nb_mask = mask.reshape(b, n, k)
-        dist_tab = np.zeros(n_flat * k)
-        dist_tab[slot] = dist_mm[keep]
-        self.nb_dist_mm = dist_tab.reshape(b, n, k)
-        est_tab = np.zeros(n_flat * k)
-        est_tab[slot] = est[send[keep]]
-        self.nb_estimate = est_tab.reshape(b, n, k)
-        sig_tab = np.zeros(n_flat * k, dtype=np.int64)
-        sig_tab[slot] = self.signal.reshape(-1)[send[keep]]
-        self.nb_signal = sig_tab.reshape(b, n, k)
+        self.nb_mask[idx] = mask.reshape(m, n, k)
+        for table, values in ((self.nb_dist_mm, dist_mm[keep]), (self.nb_estimate, est[sender]),
+                              (self.nb_signal, self.signal[idx].reshape(-1)[sender])):
+            flat = np.zeros(n_flat * k, dtype=table.dtype)
+            flat[slot] = values
+            table[idx] = flat.reshape(m, n, k)
 
     # ------------------------------------------------------------------ truth
     def true_field(self) -> np.ndarray:
         """The noise-free field at every robot, ``(B, N)`` [sensor units]."""
-        if self.field.time_varying:
-            return np.stack([self.field(self.pos[b], float(self.time_s[b]))
-                             for b in range(self.n_swarms)])
-        return self.field(self.pos)
+        return self._field_at(self.pos, self.time_s)
 
     def swarm_links(self, swarm: int) -> tuple[np.ndarray, np.ndarray]:
         """True links ``(i, j)`` of one swarm, as robot indices within it."""
@@ -309,6 +284,41 @@ class SwarmSim:
         lo, hi = swarm * self.n_robots, (swarm + 1) * self.n_robots
         keep = (links.i >= lo) & (links.i < hi)
         return links.i[keep] - lo, links.j[keep] - lo
+
+
+def resolve_contacts(pos: np.ndarray, radius_m: float) -> None:
+    """Push overlapping disks of ``pos`` ``(B, N, 2)`` apart, in place, until none overlaps.
+
+    Simultaneous over-relaxed pushes along the centre lines over a candidate pair list; the
+    list is rebuilt whenever a robot has moved more than half its margin since it was built,
+    so pairs that come into contact during the passes are never missed.
+    """
+    diameter = 2.0 * radius_m
+    flat = pos.reshape(-1, 2)  # a view: updates land in pos
+    n_flat = len(flat)
+    cand, anchor = None, None
+    for _ in range(CONTACT_PASSES):
+        if cand is None or np.max(np.abs(flat - anchor)) > 0.5 * CONTACT_MARGIN_M:
+            cand = pairs_within(pos, diameter + CONTACT_MARGIN_M)
+            anchor = flat.copy()
+            if cand.n == 0:
+                return
+        i, j = cand.i, cand.j
+        d = flat[i] - flat[j]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        overlap = diameter - dist
+        hit = overlap > CONTACT_TOLERANCE_M
+        if not hit.any():
+            return
+        d, dist, overlap = d[hit], dist[hit], overlap[hit]
+        coincident = dist < 1e-12
+        unit = np.where(coincident[:, None], np.array([1.0, 0.0]),
+                        d / np.where(coincident, 1.0, dist)[:, None])
+        push = unit * (0.5 * CONTACT_RELAXATION * (overlap + CONTACT_TOLERANCE_M))[:, None]
+        ih, jh = i[hit], j[hit]
+        for axis in (0, 1):
+            flat[:, axis] += np.bincount(ih, push[:, axis], n_flat)
+            flat[:, axis] -= np.bincount(jh, push[:, axis], n_flat)
 
 
 def _hex_patch(n: int, spacing_m: float) -> np.ndarray:

@@ -8,6 +8,7 @@ a KD-tree per swarm, so no ``N x N`` array is ever built for them.
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
@@ -47,9 +48,17 @@ def pairs_within(pos: np.ndarray, radius: float, dense: bool | None = None) -> P
     return _pairs_tree(pos, radius)
 
 
+@lru_cache(maxsize=16)
+def _upper_pairs(n: int) -> tuple[np.ndarray, np.ndarray]:
+    iu, ju = np.triu_indices(n, k=1)
+    iu.setflags(write=False)
+    ju.setflags(write=False)
+    return iu, ju
+
+
 def _pairs_dense(pos: np.ndarray, radius: float) -> Pairs:
     b, n, _ = pos.shape
-    iu, ju = np.triu_indices(n, k=1)
+    iu, ju = _upper_pairs(n)
     diff = pos[:, iu, :] - pos[:, ju, :]
     d2 = np.einsum("bpk,bpk->bp", diff, diff)
     bb, pp = np.nonzero(d2 < radius * radius)

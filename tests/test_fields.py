@@ -50,18 +50,40 @@ def gaussian_closed_form(peak: float, w: float, s: float, a: float = A) -> tuple
 
 
 @pytest.mark.parametrize(
-    "field",
-    [RadialField(), RampField(), RadialField(radius_m=1.0), RampField(falloff_m=0.9),
-     RadialField(peak=500.0)],
-    ids=["radial", "ramp", "radial_wide", "ramp_wide", "radial_dim"],
+    ("field", "rel_mean", "rel_var"),
+    [
+        (RadialField(), 1e-6, 1e-6),
+        (RadialField(radius_m=1.0), 1e-6, 1e-6),
+        (RadialField(peak=500.0), 1e-6, 1e-6),
+        # The ramp's kink (the diagonal) cuts the quadrature panels diagonally: the error is
+        # O(panels^-2), measured 2.4e-6 (mean) and 1.9e-5 (variance) at 64 panels, as the
+        # fields.py docstring states (~1e-5). Its closed form is what z_gt uses.
+        (RampField(), 1e-5, 3e-5),
+        (RampField(falloff_m=0.9), 1e-5, 3e-5),
+    ],
+    ids=["radial", "radial_wide", "radial_dim", "ramp", "ramp_wide"],
 )
-def test_closed_form_equals_quadrature(field):
+def test_closed_form_equals_quadrature(field, rel_mean, rel_var):
     closed = field._closed_form_stats()
     assert closed is not None
     quad = field._quadrature_stats(0.0)
-    assert quad[0] == pytest.approx(closed[0], rel=1e-6)
-    assert quad[1] == pytest.approx(closed[1], rel=1e-6)
+    assert quad[0] == pytest.approx(closed[0], rel=rel_mean)
+    assert quad[1] == pytest.approx(closed[1], rel=rel_var)
     assert field.z_gt() == closed[0] and field.variance() == closed[1]
+
+
+def test_closed_forms_by_hand():
+    # ramp: d = |x - y| / sqrt 2 has mean 2a / (3 sqrt 2) and variance a^2 / 9, so with the
+    # default fall-off a sqrt 2 the mean is 1023 * 2 / 3 and the variance 1023^2 / 18
+    mean, var = RampField()._closed_form_stats()
+    assert mean == pytest.approx(682.0, rel=1e-14)
+    assert var == pytest.approx(1023**2 / 18, rel=1e-14)
+    # radial: mean distance to the centre of a square of side 2a is a (sqrt 2 + asinh 1) / 3
+    mean_r = A * (math.sqrt(2) + math.log(1 + math.sqrt(2))) / 3
+    r = RadialField()
+    assert r.z_gt() == pytest.approx(1023 * (1 - mean_r / r.radius_m), rel=1e-14)
+    k = 1023 / r.radius_m
+    assert r.variance() == pytest.approx(k * k * (2 * A * A / 3 - mean_r**2), rel=1e-12)
 
 
 @pytest.mark.parametrize(
