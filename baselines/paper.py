@@ -265,7 +265,7 @@ class PaperController:
         self.samples_taken[init] += 1
         init_done = init & (self.samples_taken >= p.init_samples)
         phase[init_done] = Phase.CONSENSUS
-        self.credit_s[init_done] = p.consensus_period_s - p.dt_s  # next step iterates
+        self.credit_s[init_done] = p.dt_s  # dt = 1 s: iterate, iterate, iterate, iterate, hold
 
         # --- consensus iterations ---
         cons = (phase == Phase.CONSENSUS) & ~init_done
@@ -280,7 +280,7 @@ class PaperController:
         cons_done = cons & (self.iterations >= p.consensus_iterations)
         phase[cons_done] = Phase.PHOTOTAXIS
         self.cbpt.start(cons_done)
-        self.credit_s[cons_done] = p.consensus_period_s - p.dt_s
+        self.credit_s[cons_done] = p.dt_s
 
         # --- phototaxis (robots that were already in it) ---
         photo = phase0 == Phase.PHOTOTAXIS

@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import argparse
 import csv
-import os
 import sys
-import tempfile
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from kilo_env.atomic import atomic_write
 from kilo_env.fields import FIELD_NAMES
+
+POLICIES = ("paper", "individual", "diffusion", "random")
 
 
 def _positive_int(text: str) -> int:
@@ -36,19 +37,42 @@ def build_parser() -> argparse.ArgumentParser:
     run = sub.add_parser(
         "run",
         help="run one episode, write a GIF, a picture and the metrics",
-        description="Run one episode with uniformly random actions (the floor any policy "
-        "must clear), record a GIF of it, a picture of the final swarm with the error curves, "
-        "the metrics of every step as CSV, and print the final metrics.",
+        description="Run one episode with a policy (default: the paper's controller), record "
+        "a GIF of it, a picture of the final swarm with the error curves, the metrics of every "
+        "step as CSV, and print the final metrics.",
     )
+    run.add_argument("--policy", default="paper", choices=POLICIES,
+                     help="policy driving every robot (default paper)")
+    run.add_argument("--t-sw", type=_positive_int, default=80,
+                     help="exploration samples of the individual control (default 80)")
     run.add_argument("--robots", type=_positive_int, default=40, help="swarm size N (default 40)")
     run.add_argument("--field", default="radial", choices=FIELD_NAMES,
                      help="light field (default radial)")
-    run.add_argument("--steps", type=_positive_int, default=300,
-                     help="control steps of dt_s = 1 s robot time each (default 300)")
+    run.add_argument("--steps", type=_positive_int, default=1000,
+                     help="control steps of dt_s = 1 s robot time each (default 1000)")
     run.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
-    run.add_argument("--frame-every", type=_positive_int, default=5,
-                     help="record a GIF frame every this many steps (default 5)")
+    run.add_argument("--frame-every", type=_positive_int, default=10,
+                     help="record a GIF frame every this many steps (default 10)")
     run.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out)")
+
+    ev = sub.add_parser(
+        "evaluate",
+        help="run a policy for several seeded episodes and summarise the final metrics",
+        description="Run POLICY for EPISODES seeded episodes (episode k seeded from (SEED, k)) "
+        "and write DIR/summary.json (final-step mean/std/min/max of every metric) and "
+        "DIR/timeseries.csv (the metrics of every step of every episode).",
+    )
+    ev.add_argument("--policy", default="paper", choices=POLICIES, help="default paper")
+    ev.add_argument("--t-sw", type=_positive_int, default=80,
+                    help="exploration samples of the individual control (default 80)")
+    ev.add_argument("--field", default="radial", choices=FIELD_NAMES, help="default radial")
+    ev.add_argument("--robots", type=_positive_int, default=40, help="swarm size (default 40)")
+    ev.add_argument("--episodes", type=_positive_int, default=8, help="default 8")
+    ev.add_argument("--max-cycles", type=_positive_int, default=1000,
+                    help="control steps (1 s each) per episode (default 1000)")
+    ev.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    ev.add_argument("--out", type=Path, default=Path("out/evaluate"),
+                    help="output folder (default out/evaluate)")
     return parser
 
 
@@ -56,25 +80,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.command == "run":
         return run_episode(args)
+    if args.command == "evaluate":
+        return evaluate_policy(args)
     return 2  # pragma: no cover - argparse enforces a command
 
 
 def run_episode(args: argparse.Namespace) -> int:
     import kilo_env
+    from baselines import act_dict
     from kilo_env.rendering import save_animation
 
     env = kilo_env.parallel_env(n_robots=args.robots, field=args.field, max_cycles=args.steps,
                                 render_mode="rgb_array")
-    env.reset(seed=args.seed)
-    rng = np.random.default_rng(args.seed)
-    nvec = env.action_space(env.possible_agents[0]).nvec
+    obs, _ = env.reset(seed=args.seed)
+    policy = _make_policy(args, env)
+    policy.reset(args.seed, len(env.possible_agents))
     rows = [env.metrics()]
     frames = [env.render()]
     t0 = time.perf_counter()
     progress = _progress(args.steps, "episode")
     while env.agents:
-        acts = rng.integers(0, nvec, size=(len(env.agents), len(nvec)))
-        env.step(dict(zip(env.agents, acts, strict=True)))
+        obs, *_ = env.step(act_dict(policy, obs, env.agents))
         rows.append(env.metrics())
         if len(rows) % args.frame_every == 1 or not env.agents:
             frames.append(env.render())
@@ -87,10 +113,45 @@ def run_episode(args: argparse.Namespace) -> int:
     csv_path = _write_csv(rows, out / "metrics.csv")
     picture = _write_summary_picture(frames[-1], rows, out / "final.png")
     print(f"{args.steps} steps of {args.robots} robots on the {args.field} field "
-          f"(random actions) in {wall:.1f} s wall time")
+          f"({args.policy} policy) in {wall:.1f} s wall time")
     print(format_metrics(rows[-1]))
     print(f"wrote {gif}, {csv_path}, {picture}")
     return 0
+
+
+def evaluate_policy(args: argparse.Namespace) -> int:
+    from baselines.harness import evaluate, write_results
+
+    env_kwargs = {"n_robots": args.robots, "field": args.field, "max_cycles": args.max_cycles}
+    name = f"individual(t_sw={args.t_sw})" if args.policy == "individual" else args.policy
+    t0 = time.perf_counter()
+    result = evaluate(lambda env: _make_policy(args, env), name, env_kwargs,
+                      episodes=args.episodes, seed=args.seed)
+    summary_path, csv_path = write_results(result, args.out)
+    final = result.summary()["final"]
+    print(f"{name}: {args.episodes} episodes of {args.robots} robots on the {args.field} field, "
+          f"{args.max_cycles} steps each, in {time.perf_counter() - t0:.1f} s")
+    print(format_summary(final))
+    print(f"wrote {summary_path}, {csv_path}")
+    return 0
+
+
+def _make_policy(args: argparse.Namespace, env):
+    from baselines import make_policy
+
+    kwargs = {"t_sw": args.t_sw} if args.policy == "individual" else {}
+    return make_policy(args.policy, env=env, **kwargs)
+
+
+def format_summary(final: dict[str, dict[str, float]]) -> str:
+    """A table of final-step statistics across episodes."""
+    width = max(len(k) for k in final)
+    lines = [f"{'metric':<{width}}  {'mean':>12} {'std':>12} {'min':>12} {'max':>12}",
+             "-" * (width + 53)]
+    for key, st in final.items():
+        lines.append(f"{key:<{width}}  " + " ".join(f"{st[c]:>12.5g}"
+                                                    for c in ("mean", "std", "min", "max")))
+    return "\n".join(lines)
 
 
 def format_metrics(metrics: dict[str, float]) -> str:
@@ -105,7 +166,7 @@ def format_metrics(metrics: dict[str, float]) -> str:
 
 def _write_csv(rows: list[dict[str, float]], path: Path) -> Path:
     keys = list(rows[0])
-    with _atomic(path, "w", newline="") as fh:
+    with atomic_write(path, newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=keys, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
@@ -122,7 +183,7 @@ def _write_summary_picture(frame: np.ndarray, rows: list[dict[str, float]], path
     except ImportError:
         from PIL import Image
 
-        with _atomic(path, "wb") as fh:
+        with atomic_write(path, "wb") as fh:
             Image.fromarray(frame).save(fh, format="PNG")
         return path
     t = np.array([r["time_s"] for r in rows])
@@ -141,31 +202,10 @@ def _write_summary_picture(frame: np.ndarray, rows: list[dict[str, float]], path
     ax_err.legend(fontsize=8)
     ax_err.grid(alpha=0.3)
     fig.tight_layout()
-    with _atomic(path, "wb") as fh:
+    with atomic_write(path, "wb") as fh:
         fig.savefig(fh, format="png", dpi=100)
     plt.close(fig)
     return path
-
-
-class _atomic:
-    """Write to a temporary file beside ``path`` and rename it into place on success."""
-
-    def __init__(self, path: Path, mode: str, **kwargs):
-        self.path, self.mode, self.kwargs = Path(path), mode, kwargs
-
-    def __enter__(self):
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd, self.tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.")
-        self.fh = os.fdopen(fd, self.mode, **self.kwargs)
-        return self.fh
-
-    def __exit__(self, exc_type, exc, tb):
-        self.fh.close()
-        if exc_type is None:
-            os.replace(self.tmp, self.path)
-        else:
-            os.unlink(self.tmp)
-        return False
 
 
 def _progress(total: int, desc: str):

@@ -15,7 +15,7 @@ from kilo_env.cli import main
 def test_run_writes_gif_picture_and_metrics(tmp_path, capsys):
     out = tmp_path / "o"
     assert main(["run", "--robots", "10", "--steps", "12", "--frame-every", "3",
-                 "--out", str(out)]) == 0
+                 "--policy", "random", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
     assert "accuracy_error" in printed and "giant_component" in printed
     with Image.open(out / "episode.gif") as gif:

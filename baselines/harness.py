@@ -1,0 +1,138 @@
+"""Evaluation harness: any policy, R seeded episodes, metrics time series and a summary.
+
+Episode ``k`` of a run with seed ``s`` is seeded from ``(s, k)`` alone (env and policy), so an
+episode's result does not depend on which other episodes run with it, or in what order.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import kilo_env
+from baselines.policy import Policy, run_episode
+from kilo_env.atomic import atomic_write
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The seed of episode ``episode`` of a run seeded ``seed``."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint32)[0])
+
+
+@dataclass
+class Evaluation:
+    """Everything one evaluation run produced."""
+
+    policy: str
+    config: dict[str, Any]
+    episodes: int
+    seed: int
+    finals: list[dict[str, float]] = field(default_factory=list)
+    """``env.metrics()`` at the last step of every episode."""
+    timeseries: list[dict[str, float]] = field(default_factory=list)
+    """One row per recorded step: ``episode``, then the metrics."""
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON summary: policy, config, episodes, seed and ``final`` statistics."""
+        return {
+            "policy": self.policy,
+            "config": self.config,
+            "episodes": self.episodes,
+            "seed": self.seed,
+            "final": summarise(self.finals),
+        }
+
+
+def summarise(finals: list[dict[str, float]]) -> dict[str, dict[str, float]]:
+    """``{metric: {"mean", "std", "min", "max"}}`` across episodes (std: population)."""
+    if not finals:
+        return {}
+    out = {}
+    for key in finals[0]:
+        values = np.array([f[key] for f in finals], dtype=np.float64)
+        out[key] = {"mean": float(values.mean()), "std": float(values.std()),
+                    "min": float(values.min()), "max": float(values.max())}
+    return out
+
+
+def evaluate(
+    make_policy: Callable[[Any], Policy],
+    policy_name: str,
+    env_kwargs: dict[str, Any],
+    episodes: int = 8,
+    seed: int = 0,
+    record_every: int = 1,
+    progress: bool = True,
+) -> Evaluation:
+    """Run ``episodes`` seeded episodes of ``make_policy(env)`` on ``parallel_env(**env_kwargs)``.
+
+    ``record_every``: keep every this many steps of the metrics time series (the last step of
+    an episode is always kept).
+    """
+    if not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
+    if not isinstance(record_every, int) or record_every < 1:
+        raise ValueError(f"record_every must be an integer >= 1, got {record_every!r}")
+    env = kilo_env.parallel_env(**env_kwargs)
+    policy = make_policy(env)
+    result = Evaluation(policy_name, _jsonable(env_kwargs), episodes, seed)
+    total = episodes * env.config.max_cycles
+    bar = _progress(total, f"{policy_name}", progress)
+    for k in range(episodes):
+        rows: list[dict[str, float]] = []
+
+        def record(env_: Any, t: int, rows: list = rows, k: int = k) -> None:
+            if t % record_every == 0 or not env_.agents:
+                rows.append({"episode": k, **env_.metrics()})
+            if t:
+                bar.update(1)
+
+        result.finals.append(run_episode(env, policy, seed=episode_seed(seed, k), on_step=record))
+        result.timeseries.extend(rows)
+    bar.close()
+    env.close()
+    return result
+
+
+def write_results(result: Evaluation, out_dir: str | os.PathLike) -> tuple[Path, Path]:
+    """``out_dir/summary.json`` and ``out_dir/timeseries.csv``, each written atomically."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    summary_path, csv_path = out / "summary.json", out / "timeseries.csv"
+    with atomic_write(summary_path) as fh:
+        json.dump(result.summary(), fh, indent=2)
+        fh.write("\n")
+    keys = list(dict.fromkeys(k for row in result.timeseries for k in row))
+    with atomic_write(csv_path, newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=keys)
+        writer.writeheader()
+        writer.writerows(result.timeseries)
+    return summary_path, csv_path
+
+
+def _jsonable(config: dict[str, Any]) -> dict[str, Any]:
+    out = {}
+    for key, value in config.items():
+        if isinstance(value, str | int | float | bool) or value is None:
+            out[key] = value
+        elif isinstance(value, dict):
+            out[key] = _jsonable(value)
+        else:
+            out[key] = getattr(value, "name", type(value).__name__)
+    return out
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="step", disable=not enabled, leave=False)
+
+
+__all__ = ["Evaluation", "episode_seed", "evaluate", "summarise", "write_results"]

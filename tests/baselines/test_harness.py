@@ -1,0 +1,75 @@
+"""The evaluation harness and ``kilo-env evaluate``."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from baselines import make_policy
+from baselines.harness import episode_seed, evaluate, summarise, write_results
+from kilo_env.atomic import atomic_write
+from kilo_env.cli import main
+from kilo_env.measure import METRIC_KEYS
+
+ENV = {"n_robots": 8, "max_cycles": 15}
+
+
+def run(episodes, seed=0, name="paper"):
+    return evaluate(lambda env: make_policy(name, env=env), name, ENV, episodes=episodes,
+                    seed=seed, progress=False)
+
+
+def test_episode_results_depend_only_on_run_seed_and_index():
+    two, three = run(2), run(3)
+    assert two.finals == three.finals[:2]
+    assert run(2, seed=1).finals != two.finals
+    assert episode_seed(0, 1) != episode_seed(1, 0)
+
+
+def test_summary_statistics_and_files(tmp_path):
+    result = run(3, name="diffusion")
+    summary = result.summary()
+    assert summary["policy"] == "diffusion" and summary["episodes"] == 3
+    assert summary["config"] == ENV
+    acc = [f["spatial_accuracy_error"] for f in result.finals]
+    st = summary["final"]["spatial_accuracy_error"]
+    assert st["mean"] == pytest.approx(sum(acc) / 3)
+    assert st["min"] == min(acc) and st["max"] == max(acc)
+    assert set(METRIC_KEYS) <= set(summary["final"])
+    summary_path, csv_path = write_results(result, tmp_path / "r")
+    assert json.loads(summary_path.read_text()) == json.loads(json.dumps(summary))
+    with open(csv_path) as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 3 * (ENV["max_cycles"] + 1)
+    assert {r["episode"] for r in rows} == {"0", "1", "2"}
+    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == ["summary.json",
+                                                                 "timeseries.csv"]
+
+
+def test_atomic_write_leaves_nothing_on_failure(tmp_path):
+    target = tmp_path / "x.json"
+    target.write_text("old")
+    with pytest.raises(RuntimeError), atomic_write(target) as fh:
+        fh.write("half")
+        raise RuntimeError("boom")
+    assert target.read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="episodes"):
+        run(0)
+    assert summarise([]) == {}
+
+
+def test_cli_evaluate(tmp_path, capsys):
+    out = tmp_path / "ev"
+    assert main(["evaluate", "--policy", "individual", "--t-sw", "5", "--robots", "6",
+                 "--episodes", "2", "--max-cycles", "10", "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "individual(t_sw=5)" in printed and "spatial_accuracy_error" in printed
+    summary = json.loads((out / "summary.json").read_text())
+    assert set(summary) >= {"policy", "config", "episodes", "final"}
+    assert summary["final"]["time_s"]["mean"] == 10.0
