@@ -20,7 +20,6 @@ from __future__ import annotations
 from functools import cache
 
 import numpy as np
-import pytest
 
 import kilo_env
 from baselines import DiffusionController, IndividualController, PaperController, run_episode
