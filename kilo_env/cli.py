@@ -41,19 +41,20 @@ def build_parser() -> argparse.ArgumentParser:
         "a GIF of it, a picture of the final swarm with the error curves, the metrics of every "
         "step as CSV, and print the final metrics.",
     )
-    run.add_argument("--policy", default="paper", choices=POLICIES,
-                     help="policy driving every robot (default paper)")
-    run.add_argument("--t-sw", type=_positive_int, default=80,
-                     help="exploration samples of the individual control (default 80)")
-    run.add_argument("--robots", type=_positive_int, default=40, help="swarm size N (default 40)")
-    run.add_argument("--field", default="radial", choices=FIELD_NAMES,
-                     help="light field (default radial)")
-    run.add_argument("--steps", type=_positive_int, default=1000,
-                     help="control steps of dt_s = 1 s robot time each (default 1000)")
-    run.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
-    run.add_argument("--frame-every", type=_positive_int, default=10,
-                     help="record a GIF frame every this many steps (default 10)")
+    _add_episode_arguments(run)
     run.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out)")
+
+    render = sub.add_parser(
+        "render",
+        help="record a video of one episode (.gif, .mp4 or .png)",
+        description="Record one episode as a video: .gif always works, .mp4 needs imageio "
+        "with ffmpeg (pip install imageio-ffmpeg), .png writes the last frame.",
+    )
+    _add_episode_arguments(render)
+    render.add_argument("--fps", type=_positive_int, default=10,
+                        help="frames per second of the video (default 10)")
+    render.add_argument("--out", type=Path, default=Path("episode.gif"),
+                        help="video file (default episode.gif)")
 
     ev = sub.add_parser(
         "evaluate",
@@ -62,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
         "and write DIR/summary.json (final-step mean/std/min/max of every metric) and "
         "DIR/timeseries.csv (the metrics of every step of every episode).",
     )
-    ev.add_argument("--policy", default="paper", choices=POLICIES, help="default paper")
+    ev.add_argument("--policy", default="paper", type=_policy_name,
+                    help=f"one of {', '.join(POLICIES)} or ppo:PATH (default paper)")
     ev.add_argument("--t-sw", type=_positive_int, default=80,
                     help="exploration samples of the individual control (default 80)")
     ev.add_argument("--field", default="radial", choices=FIELD_NAMES, help="default radial")
@@ -76,19 +78,51 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _add_episode_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--policy", default="paper", type=_policy_name,
+                   help=f"one of {', '.join(POLICIES)} or ppo:PATH (default paper)")
+    p.add_argument("--t-sw", type=_positive_int, default=80,
+                   help="exploration samples of the individual control (default 80)")
+    p.add_argument("--robots", type=_positive_int, default=40, help="swarm size N (default 40)")
+    p.add_argument("--field", default="radial", choices=FIELD_NAMES,
+                   help="light field (default radial)")
+    p.add_argument("--steps", type=_positive_int, default=1000,
+                   help="control steps of dt_s = 1 s robot time each (default 1000)")
+    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    p.add_argument("--frame-every", type=_positive_int, default=10,
+                   help="record a frame every this many steps (default 10)")
+
+
+def _policy_name(text: str) -> str:
+    if text in POLICIES or (text.startswith("ppo:") and len(text) > 4):
+        return text
+    raise argparse.ArgumentTypeError(
+        f"unknown policy {text!r}; choose one of {', '.join(POLICIES)} or ppo:PATH")
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return _dispatch(args)
+    except ValueError as err:
+        parser.exit(2, f"kilo-env {args.command}: error: {err}\n")
+
+
+def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "run":
         return run_episode(args)
+    if args.command == "render":
+        return render_episode(args)
     if args.command == "evaluate":
         return evaluate_policy(args)
     return 2  # pragma: no cover - argparse enforces a command
 
 
-def run_episode(args: argparse.Namespace) -> int:
+def play_episode(args: argparse.Namespace):
+    """One rendered episode: ``(env, frames, metrics rows, wall time [s])``."""
     import kilo_env
     from baselines import act_dict
-    from kilo_env.rendering import save_animation
 
     env = kilo_env.parallel_env(n_robots=args.robots, field=args.field, max_cycles=args.steps,
                                 render_mode="rgb_array")
@@ -106,9 +140,14 @@ def run_episode(args: argparse.Namespace) -> int:
             frames.append(env.render())
         progress.update(1)
     progress.close()
-    wall = time.perf_counter() - t0
+    return env, frames, rows, time.perf_counter() - t0
+
+
+def run_episode(args: argparse.Namespace) -> int:
+    from kilo_env.rendering import save_animation
+
+    env, frames, rows, wall = play_episode(args)
     out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     gif = save_animation(frames, out / "episode.gif", fps=env.metadata["render_fps"])
     csv_path = _write_csv(rows, out / "metrics.csv")
     picture = _write_summary_picture(frames[-1], rows, out / "final.png")
@@ -116,6 +155,18 @@ def run_episode(args: argparse.Namespace) -> int:
           f"({args.policy} policy) in {wall:.1f} s wall time")
     print(format_metrics(rows[-1]))
     print(f"wrote {gif}, {csv_path}, {picture}")
+    return 0
+
+
+def render_episode(args: argparse.Namespace) -> int:
+    from kilo_env.rendering import save_animation
+
+    if args.out.suffix.lower() not in (".gif", ".mp4", ".png"):
+        raise ValueError(f"--out must end in .gif, .mp4 or .png, got {args.out}")
+    _, frames, _, wall = play_episode(args)
+    path = save_animation(frames, args.out, fps=args.fps)
+    print(f"{len(frames)} frames of {args.steps} steps ({args.policy} policy, {wall:.1f} s) "
+          f"-> {path}")
     return 0
 
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 import os
 import sys
-import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,8 @@ from typing import Any
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from .fields import LIGHT_MAX, ROI_HALF_WIDTH_M, Field, make_field
+from kilo_env.atomic import atomic_path
+from kilo_env.fields import LIGHT_MAX, ROI_HALF_WIDTH_M, Field, make_field
 
 __all__ = ["VIRIDIS_STOPS", "HumanWindow", "Renderer", "colormap", "save_animation"]
 
@@ -617,13 +617,7 @@ def save_animation(frames: list[np.ndarray], path: str | os.PathLike[str], fps: 
         raise ValueError(f"path must end in one of {_SUFFIXES}, got {str(path)!r}")
     iio = _mp4_writer() if suffix == ".mp4" else None
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(
-        prefix=f".{path.stem}.", suffix=f".tmp{suffix}", dir=path.parent
-    )
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
+    with atomic_path(path) as tmp:
         if suffix == ".gif":
             images = [Image.fromarray(np.ascontiguousarray(a)) for a in arrays]
             images[0].save(
@@ -640,8 +634,4 @@ def save_animation(frames: list[np.ndarray], path: str | os.PathLike[str], fps: 
             with iio.get_writer(tmp, format="FFMPEG", mode="I", fps=fps) as writer:
                 for a in arrays:
                     writer.append_data(a)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path

@@ -40,3 +40,22 @@ def test_module_entry_point_help():
     res = subprocess.run([sys.executable, "-m", "kilo_env", "run", "--help"],
                          capture_output=True, text=True, check=True)
     assert "--robots" in res.stdout and "--field" in res.stdout
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".mp4", ".png"])
+def test_render_writes_a_video(tmp_path, suffix):
+    out = tmp_path / f"episode{suffix}"
+    assert main(["render", "--policy", "paper", "--robots", "8", "--steps", "20",
+                 "--frame-every", "5", "--out", str(out)]) == 0
+    assert out.stat().st_size > 1000
+    assert [p.name for p in tmp_path.iterdir()] == [out.name]
+    if suffix == ".gif":
+        with Image.open(out) as gif:
+            assert gif.n_frames == 5
+
+
+def test_render_rejects_unknown_suffix(tmp_path, capsys):
+    with pytest.raises(SystemExit) as err:
+        main(["render", "--steps", "2", "--out", str(tmp_path / "x.txt")])
+    assert err.value.code == 2
+    assert ".gif, .mp4 or .png" in capsys.readouterr().err
