@@ -41,6 +41,9 @@ keeps being averaged with ``Update.NEIGHBOURS`` on the same iteration schedule -
 steps when a heard neighbour does not signal *sharing* (its estimate is not a consensus
 value), when the robot holds. Phototaxis is never interrupted by dispersing neighbours.
 
+``dispersion_only=True`` (the paper's Fig. 3 experiment): a waiting robot never starts
+consensus, so the dispersion rule runs for the whole episode.
+
 Not used: the clock, the light-change slot, the ``last_*`` slots and the heard count (a
 neighbour beyond the K listed slots is invisible to the rules, but still enters the env's
 averaging rules).
@@ -126,6 +129,10 @@ class PaperParams:
     """CBPT: unchanged steps before a random turn [FW: 40]."""
     p_turn_right: float = 180.0 / 256.0
     """CBPT: probability that the random turn goes right [FW: 180/256]."""
+    dispersion_only: bool = False
+    """Only disperse (the paper's Fig. 3 experiment): a waiting robot never starts consensus,
+    so robots keep dispersing and waiting (and go back to dispersing when a neighbour comes
+    closer than the threshold) for the whole episode; the estimate tracks the latest sample."""
 
     def __post_init__(self) -> None:
         for name in ("threshold_mm", "r_comm_mm", "dt_s", "consensus_period_s"):
@@ -141,6 +148,8 @@ class PaperParams:
         _check_int("consensus_iterations", self.consensus_iterations, 0)
         _check_int("firmware_mix_iterations", self.firmware_mix_iterations, 0)
         _check_nonneg("stop_band", self.stop_band)
+        if not isinstance(self.dispersion_only, bool | np.bool_):
+            raise ValueError(f"dispersion_only must be a bool, got {self.dispersion_only!r}")
         self.cbpt()  # validates the CBPT fields
 
     def cbpt(self) -> CBPTParams:
@@ -249,6 +258,8 @@ class PaperController:
         motion[move] = random_walk(u[:, 0])[move]
         phase[dw & far & (phase0 == Phase.DISPERSING)] = Phase.WAITING
         start = dw & far & (phase0 == Phase.WAITING) & ~nb_dispersing
+        if p.dispersion_only:
+            start[:] = False
         phase[start] = np.where(self.samples_taken[start] < p.init_samples,
                                 Phase.INIT_SAMPLES, Phase.CONSENSUS)
         pristine = (self.samples_taken == 0) & (self.iterations == 0)

@@ -75,6 +75,16 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     ev.add_argument("--out", type=Path, default=Path("out/evaluate"),
                     help="output folder (default out/evaluate)")
+    from baselines import figures
+
+    fig = sub.add_parser(
+        "figures",
+        help="reproduce the paper's Figures 3-7 (CSV + PNG per figure)",
+        description="Reproduce the paper's Figures 3-7: a CSV of the data and a PNG laid out "
+        "like the paper's panels per figure, and summary.json. --quick uses fewer repetitions "
+        "(about a minute on 2 cores); the default uses the paper's repetition counts.",
+    )
+    figures.add_arguments(fig)
     return parser
 
 
@@ -116,6 +126,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         return render_episode(args)
     if args.command == "evaluate":
         return evaluate_policy(args)
+    if args.command == "figures":
+        from baselines import figures
+
+        return figures.run(args)
     return 2  # pragma: no cover - argparse enforces a command
 
 
