@@ -9,7 +9,9 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	$(BIN)/pip install --quiet -e ".[test,plots]"
+	# torch first, pinned: the CPU build of 2.13.0 (a newer torch would be a multi-GB CUDA build)
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e ".[test,plots,training]"
 	touch $(STAMP)
 
 ## run: the main job - one episode on the default scenario, a GIF, a picture and the metrics

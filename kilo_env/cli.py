@@ -64,7 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
         "DIR/timeseries.csv (the metrics of every step of every episode).",
     )
     ev.add_argument("--policy", default="paper", type=_policy_name,
-                    help=f"one of {', '.join(POLICIES)} or ppo:PATH (default paper)")
+                    help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
     ev.add_argument("--t-sw", type=_positive_int, default=80,
                     help="exploration samples of the individual control (default 80)")
     ev.add_argument("--field", default="radial", choices=FIELD_NAMES, help="default radial")
@@ -85,12 +85,18 @@ def build_parser() -> argparse.ArgumentParser:
         "(about a minute on 2 cores); the default uses the paper's repetition counts.",
     )
     figures.add_arguments(fig)
+
+    from training.cli import add_compare_arguments, add_train_arguments
+
+    add_train_arguments(sub.add_parser("train", help="train one shared PPO policy for all robots"))
+    add_compare_arguments(sub.add_parser(
+        "compare", help="paper, controls, random and PPO on the same episodes, one table"))
     return parser
 
 
 def _add_episode_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default="paper", type=_policy_name,
-                   help=f"one of {', '.join(POLICIES)} or ppo:PATH (default paper)")
+                   help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
     p.add_argument("--t-sw", type=_positive_int, default=80,
                    help="exploration samples of the individual control (default 80)")
     p.add_argument("--robots", type=_positive_int, default=40, help="swarm size N (default 40)")
@@ -104,10 +110,11 @@ def _add_episode_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _policy_name(text: str) -> str:
-    if text in POLICIES or (text.startswith("ppo:") and len(text) > 4):
+    if text in POLICIES or any(text.startswith(p) and len(text) > len(p)
+                               for p in ("ppo:", "rllib:")):
         return text
     raise argparse.ArgumentTypeError(
-        f"unknown policy {text!r}; choose one of {', '.join(POLICIES)} or ppo:PATH")
+        f"unknown policy {text!r}; choose one of {', '.join(POLICIES)}, ppo:PATH or rllib:PATH")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -130,6 +137,11 @@ def _dispatch(args: argparse.Namespace) -> int:
         from baselines import figures
 
         return figures.run(args)
+    if args.command in ("train", "compare"):
+        from training import cli as training_cli
+
+        return (training_cli.run_train if args.command == "train"
+                else training_cli.run_compare)(args)
     return 2  # pragma: no cover - argparse enforces a command
 
 
