@@ -1,0 +1,188 @@
+"""Command-line pieces of ``kilo-env train`` and ``kilo-env compare``.
+
+``kilo_env.cli`` wires them as sub-commands::
+
+    train = sub.add_parser("train", ...); add_train_arguments(train)      -> run_train(args)
+    comp = sub.add_parser("compare", ...); add_compare_arguments(comp)    -> run_compare(args)
+
+Both also run stand-alone: ``python -m training.cli train ...``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from kilo_env.fields import FIELD_NAMES
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+# ---------------------------------------------------------------------------------- train
+def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Flags of ``kilo-env train``; a flag left out keeps the config file's (or the default
+    recipe's) value."""
+    parser.description = (
+        "Train one shared PPO policy (stable-baselines3) for every robot. Settings: the "
+        "default recipe, overridden by --config FILE (JSON or TOML, the keys of "
+        "DIR/config.json), overridden by the flags. Writes DIR/config.json, DIR/model.zip, "
+        "DIR/vecnormalize.pkl, checkpoints in DIR/checkpoints and TensorBoard logs in DIR/tb.")
+    parser.add_argument("--robots", type=_positive_int, default=None,
+                        help="swarm size of the final curriculum stage (default 40)")
+    parser.add_argument("--field", choices=FIELD_NAMES, default=None,
+                        help="light field (default radial)")
+    parser.add_argument("--total-steps", type=_positive_int, default=None,
+                        help="agent-steps (samples) to train for")
+    parser.add_argument("--seed", type=int, default=None, help="run seed (default 0)")
+    parser.add_argument("--out", type=Path, required=True, help="run directory")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its newest checkpoint")
+    parser.add_argument("--config", type=Path, default=None,
+                        help="a JSON or TOML config file (see DIR/config.json of any run)")
+    parser.add_argument("--checkpoint-every", type=_positive_int, default=None,
+                        help="agent-steps between checkpoints")
+    parser.add_argument("--threads", type=_positive_int, default=None,
+                        help="torch threads (default 1: fastest on 2 shared cores)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return parser
+
+
+def config_from_args(args: argparse.Namespace):
+    """The TrainConfig of ``args`` (resume: the run's saved config plus explicit flags)."""
+    from training.checkpoint import CONFIG_FILE
+    from training.config import TrainConfig
+    from training.recipe import recipe
+
+    if args.resume:
+        if args.config is not None:
+            raise ValueError("--resume uses the run's saved config; drop --config")
+        saved = args.out / CONFIG_FILE
+        if not saved.exists():
+            raise ValueError(f"--resume: {saved} does not exist (nothing to resume)")
+        config = TrainConfig.load(saved)
+    elif args.config is not None:
+        config = TrainConfig.load(args.config)
+    else:
+        config = recipe()
+    data = config.to_dict()
+    if args.field is not None:
+        data["env"] = {**data["env"], "field": args.field}
+    if args.total_steps is not None:
+        data["total_steps"] = args.total_steps
+    if args.seed is not None:
+        data["seed"] = args.seed
+    if args.checkpoint_every is not None:
+        data["checkpoint_every"] = args.checkpoint_every
+    if args.threads is not None:
+        data["torch_threads"] = args.threads
+    if args.robots is not None:
+        stages = data["curriculum"]
+        for stage in stages[:-1]:
+            stage["n_robots"] = min(stage["n_robots"], args.robots)
+        stages[-1]["n_robots"] = args.robots
+        data["n_slots"] = _slots_for([s["n_robots"] for s in stages], data["n_slots"])
+    return TrainConfig.from_dict(data)
+
+
+def _slots_for(sizes: Sequence[int], wanted: int) -> int:
+    """The smallest multiple of every swarm size that is >= ``wanted``."""
+    step = math.lcm(*sizes)
+    return step * max(1, math.ceil(wanted / step))
+
+
+def run_train(args: argparse.Namespace) -> int:
+    from training.train import TrainingInterrupted, train
+
+    try:
+        config = config_from_args(args)
+    except (ValueError, TypeError, OSError) as err:
+        print(f"kilo-env train: error: {err}", file=sys.stderr)
+        return 2
+    t0 = time.perf_counter()
+    try:
+        model = train(config, args.out, resume=args.resume, progress=not args.no_progress)
+    except TrainingInterrupted as stop:
+        print(f"kilo-env train: {stop}; continue with --resume --out {args.out}",
+              file=sys.stderr)
+        return 130
+    except ValueError as err:
+        print(f"kilo-env train: error: {err}", file=sys.stderr)
+        return 2
+    print(f"trained {config.total_steps} agent-steps in {time.perf_counter() - t0:.0f} s; "
+          f"wrote {model}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------- compare
+def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    parser.description = (
+        "Run the paper's controller, the individualistic control (t_sw), diffusion, random "
+        "and any given PPO models on the same seeded episodes; write DIR/compare.md (table), "
+        "DIR/compare.json, DIR/error_curves.png and each policy's harness files.")
+    parser.add_argument("--ppo", action="append", default=[], metavar="PATH",
+                        help="a trained run directory or model.zip (repeatable)")
+    parser.add_argument("--robots", type=_positive_int, default=40, help="default 40")
+    parser.add_argument("--field", choices=FIELD_NAMES, default="radial", help="default radial")
+    parser.add_argument("--episodes", type=_positive_int, default=8, help="default 8")
+    parser.add_argument("--max-cycles", type=_positive_int, default=1000,
+                        help="control steps (1 s each) per episode (default 1000)")
+    parser.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
+    parser.add_argument("--t-sw", type=_positive_int, default=80,
+                        help="exploration samples of the individual control (default 80)")
+    parser.add_argument("--record-every", type=_positive_int, default=10,
+                        help="keep the metrics of every this many steps (default 10)")
+    parser.add_argument("--out", type=Path, default=Path("out/compare"),
+                        help="output folder (default out/compare)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return parser
+
+
+def run_compare(args: argparse.Namespace) -> int:
+    from training import compare
+
+    env_kwargs = {"n_robots": args.robots, "field": args.field, "max_cycles": args.max_cycles}
+    try:
+        entries = compare.default_entries(args.t_sw, args.ppo)
+        t0 = time.perf_counter()
+        results = compare.run_compare(entries, env_kwargs, args.episodes, args.seed, args.out,
+                                      record_every=args.record_every,
+                                      progress=not args.no_progress)
+    except ValueError as err:
+        print(f"kilo-env compare: error: {err}", file=sys.stderr)
+        return 2
+    summaries = {name: r.summary()["final"] for name, r in results.items()}
+    print(f"{args.episodes} episodes of {args.robots} robots on the {args.field} field, "
+          f"{args.max_cycles} steps each, in {time.perf_counter() - t0:.0f} s")
+    print(compare.format_table(summaries))
+    print(f"wrote {args.out / 'compare.md'}, {args.out / 'compare.json'}, "
+          f"{args.out / 'error_curves.png'}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m training.cli")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_train_arguments(sub.add_parser("train", help="train shared-policy PPO"))
+    add_compare_arguments(sub.add_parser("compare", help="compare policies"))
+    args = parser.parse_args(argv)
+    return run_train(args) if args.command == "train" else run_compare(args)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
+
+
+__all__ = ["add_compare_arguments", "add_train_arguments", "config_from_args", "main",
+           "run_compare", "run_train"]

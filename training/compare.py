@@ -1,0 +1,171 @@
+"""``kilo-env compare``: the scripted baselines and trained PPO models on the same episodes.
+
+Every policy runs through :func:`baselines.harness.evaluate` with the same env keywords,
+episode count and seed, so episode ``k`` starts from the same swarm for every policy. The
+output (all written atomically):
+
+- ``DIR/compare.md``  -- the table (mean +- std over episodes of the final-step metrics);
+- ``DIR/compare.json`` -- the same numbers with min/max, the env keywords and the seed;
+- ``DIR/error_curves.png`` -- mean error curves over time (needs matplotlib);
+- ``DIR/<policy>/summary.json`` and ``timeseries.csv`` -- the harness's own files.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.harness import Evaluation, evaluate, write_results
+from kilo_env.atomic import atomic_path, atomic_write
+
+COLUMNS = (
+    ("accuracy_error_norm", "E_A info"),
+    ("trueness_error_norm", "E_T info"),
+    ("precision_error_norm", "E_P info"),
+    ("spatial_accuracy_error_norm", "E_A spatial"),
+    ("spatial_trueness_error_norm", "E_T spatial"),
+    ("spatial_precision_error_norm", "E_P spatial"),
+    ("giant_component", "kept (giant)"),
+    ("robots_in_roi", "in ROI"),
+    ("coverage_area_m2", "coverage m^2"),
+)
+"""``(metric, column title)`` of the table; errors are normalised by the field's variance."""
+
+
+@dataclass
+class Entry:
+    """One policy of the comparison: a display name and a factory ``env -> Policy``."""
+
+    name: str
+    make: Callable[[Any], Any]
+
+
+def default_entries(t_sw: int = 80, ppo: Sequence[str] = ()) -> list[Entry]:
+    """paper, individual(t_sw), diffusion, random, then one entry per PPO model path."""
+    from baselines import make_policy
+
+    entries = [
+        Entry("paper", lambda env: make_policy("paper", env=env)),
+        Entry(f"individual(t_sw={t_sw})", lambda env: make_policy("individual", env=env,
+                                                                   t_sw=t_sw)),
+        Entry("diffusion", lambda env: make_policy("diffusion", env=env)),
+        Entry("random", lambda env: make_policy("random", env=env)),
+    ]
+    for path in ppo:
+        label = f"ppo({Path(path).name or path})"
+        entries.append(Entry(label, lambda env, p=path: make_policy(f"ppo:{p}", env=env)))
+    return entries
+
+
+def run_compare(entries: Sequence[Entry], env_kwargs: dict[str, Any], episodes: int, seed: int,
+                out_dir: str | os.PathLike, record_every: int = 10,
+                progress: bool = True) -> dict[str, Evaluation]:
+    """Evaluate every entry on the same episodes and write the outputs (module docstring)."""
+    out = Path(out_dir)
+    results: dict[str, Evaluation] = {}
+    for entry in entries:
+        result = evaluate(entry.make, entry.name, env_kwargs, episodes=episodes, seed=seed,
+                          record_every=record_every, progress=progress)
+        write_results(result, out / _slug(entry.name))
+        results[entry.name] = result
+    summaries = {name: r.summary()["final"] for name, r in results.items()}
+    first = next(iter(results.values()))
+    with atomic_write(out / "compare.json") as fh:
+        json.dump({"env": first.config, "episodes": episodes, "seed": seed,
+                   "final": summaries}, fh, indent=2)
+        fh.write("\n")
+    table = format_table(summaries)
+    header = (f"{episodes} episodes, seed {seed}, env {json.dumps(first.config)}; errors / "
+              "Var_ROI(field), mean +- std over episodes of the final step\n\n")
+    with atomic_write(out / "compare.md") as fh:
+        fh.write(header + table + "\n")
+    plot_error_curves(results, out / "error_curves.png")
+    return results
+
+
+def format_table(summaries: dict[str, dict[str, dict[str, float]]]) -> str:
+    """A Markdown table: one row per policy, ``mean +- std`` per column."""
+    titles = ["policy"] + [t for _, t in COLUMNS]
+    rows = []
+    for name, final in summaries.items():
+        rows.append([name] + ["n/a" if final.get(key) is None else _cell(key, final[key])
+                              for key, _ in COLUMNS])
+    widths = [max(len(r[c]) for r in [titles, *rows]) for c in range(len(titles))]
+
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(c.ljust(w) if i == 0 else c.rjust(w)
+                                 for i, (c, w) in enumerate(zip(cells, widths, strict=True))) + " |"
+
+    rule = "|" + "|".join("-" * (w + 2) for w in widths) + "|"
+    return "\n".join([line(titles), rule, *[line(r) for r in rows]])
+
+
+def _cell(key: str, st: dict[str, float]) -> str:
+    if key in ("giant_component", "robots_in_roi"):
+        return f"{st['mean']:.1f} +- {st['std']:.1f}"
+    return f"{st['mean']:.3f} +- {st['std']:.3f}"
+
+
+def mean_curves(result: Evaluation,
+                keys: Sequence[str]) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Times and the episode-mean of every metric in ``keys`` at each recorded time."""
+    rows = result.timeseries
+    times = np.array(sorted({r["time_s"] for r in rows}))
+    index = {t: i for i, t in enumerate(times)}
+    curves = {}
+    for key in keys:
+        total = np.zeros(len(times))
+        count = np.zeros(len(times))
+        for r in rows:
+            i = index[r["time_s"]]
+            total[i] += r[key]
+            count[i] += 1
+        curves[key] = total / np.maximum(count, 1)
+    return times, curves
+
+
+def plot_error_curves(results: dict[str, Evaluation], path: Path) -> Path | None:
+    """Mean information/spatial accuracy error and giant component over time, one line per
+    policy; None (nothing written) without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        import warnings
+
+        warnings.warn("matplotlib is not installed: no error_curves.png", stacklevel=2)
+        return None
+    panels = (("accuracy_error_norm", "E_A (estimates) / Var"),
+              ("spatial_accuracy_error_norm", "E_A (positions) / Var"),
+              ("precision_error_norm", "E_P (estimates) / Var"),
+              ("giant_component", "robots in giant component"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 3.8))
+    for name, result in results.items():
+        times, curves = mean_curves(result, [k for k, _ in panels])
+        for ax, (key, _) in zip(axes, panels, strict=True):
+            ax.plot(times, curves[key], label=name)
+    for ax, (key, title) in zip(axes, panels, strict=True):
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("time [s]")
+        ax.grid(alpha=0.3)
+        if key != "giant_component":
+            ax.set_yscale("symlog", linthresh=1e-2)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=90)
+    plt.close(fig)
+    return path
+
+
+def _slug(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.=-]+", "_", name).strip("_")

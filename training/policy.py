@@ -1,0 +1,128 @@
+"""A trained shared PPO model behind the baselines :class:`~baselines.policy.Policy` protocol.
+
+``PPOPolicy(path)`` loads ``model.zip`` with its VecNormalize statistics and run config, and
+acts for every robot from that robot's observation row (deterministic: the most likely
+action of each MultiDiscrete component), after the same observation transform as in training
+(clock mode, observation normalisation). So a trained model runs through the same harness and
+seeds as the scripted policies::
+
+    make_policy("ppo:runs/radial", env=env)       # a run directory, or
+    make_policy("ppo:runs/radial/model.zip", env=env)
+    kilo-env evaluate --policy ppo:runs/radial
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.policy import check_observations
+from kilo_env.observation import ObservationLayout
+from training.checkpoint import CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE, load_normalize_stats
+from training.config import TrainConfig
+from training.envs import transform_observations
+
+__all__ = ["PPOPolicy", "resolve_run_files"]
+
+
+def resolve_run_files(path: str | os.PathLike) -> tuple[Path, Path | None, Path | None]:
+    """``(model, vecnormalize or None, config or None)`` for a run directory, a final
+    ``model.zip`` or a checkpoint ``checkpoints/model_<steps>.zip``."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / MODEL_FILE
+    if not path.exists() and path.suffix != ".zip" and path.with_suffix(".zip").exists():
+        path = path.with_suffix(".zip")
+    if not path.is_file():
+        raise ValueError(f"no PPO model at {path} (give a run directory or a model .zip)")
+    match = re.fullmatch(r"model_(\d+)\.zip", path.name)
+    norm = path.parent / (f"vecnormalize_{match.group(1)}.pkl" if match else NORMALIZE_FILE)
+    config = next((p for p in (path.parent / CONFIG_FILE, path.parent.parent / CONFIG_FILE)
+                   if p.is_file()), None)
+    return path, norm if norm.is_file() else None, config
+
+
+class PPOPolicy:
+    """A saved SB3 PPO model as a decentralised swarm policy (see the module docstring).
+
+    Args:
+        path: run directory or model ``.zip`` (VecNormalize statistics and ``config.json`` are
+            found beside it).
+        layout: the env's observation layout (checked against the model's input size).
+        horizon_s: the env's episode length in robot time (needed by the ``absolute`` and
+            ``episode`` clock modes; ``make_policy`` passes the env's).
+        deterministic: most likely actions (default); False samples them with torch's global
+            generator, seeded by :meth:`reset`.
+        torch_threads: sets torch's (process-wide) thread count; default 1, because on a swarm's
+            small batch more threads only add contention (7x slower on 2 busy cores); None
+            leaves it alone.
+    """
+
+    def __init__(self, path: str | os.PathLike, layout: ObservationLayout | None = None,
+                 horizon_s: float | None = None, deterministic: bool = True,
+                 torch_threads: int | None = 1):
+        import torch
+        from stable_baselines3 import PPO
+
+        if torch_threads is not None:
+            torch.set_num_threads(int(torch_threads))
+        model_path, norm_path, config_path = resolve_run_files(path)
+        self.path = model_path
+        self.model = PPO.load(model_path, device="cpu")
+        self.normalize = load_normalize_stats(norm_path) if norm_path is not None else None
+        self.train_config = TrainConfig.load(config_path) if config_path is not None else None
+        self.obs_dim = int(self.model.observation_space.shape[0])
+        if layout is not None and layout.size != self.obs_dim:
+            raise ValueError(f"the model at {model_path} takes {self.obs_dim} observation "
+                             f"values, the env gives {layout.size} (n_signals / "
+                             "max_neighbours differ from training)")
+        self.layout = layout
+        self.horizon_s = horizon_s
+        self.deterministic = bool(deterministic)
+        self.n_agents = 0
+
+    @classmethod
+    def for_env(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any) -> PPOPolicy:
+        """A policy for ``env`` (a kilo_env ParallelEnv; None: no layout/horizon checks)."""
+        if env is not None:
+            kwargs.setdefault("layout", env.layout)
+            kwargs.setdefault("horizon_s", env.horizon_s)
+        return cls(path, **kwargs)
+
+    def reset(self, seed: int | None, n_agents: int) -> None:
+        if isinstance(n_agents, bool) or not isinstance(n_agents, int | np.integer) or n_agents < 0:
+            raise ValueError(f"n_agents must be an integer >= 0, got {n_agents!r}")
+        self.n_agents = int(n_agents)
+        if not self.deterministic and seed is not None:
+            import torch
+
+            torch.manual_seed(int(seed))
+
+    def preprocess(self, observations: np.ndarray) -> np.ndarray:
+        """The observations as the network saw them in training."""
+        obs = np.asarray(observations, dtype=np.float32)
+        cfg = self.train_config
+        if cfg is not None:
+            if cfg.clock != "mask" and self.horizon_s is None:
+                raise ValueError(f"clock mode {cfg.clock!r} needs horizon_s (the env's episode "
+                                 "length); build the policy with for_env(path, env)")
+            obs = transform_observations(obs, cfg.clock, self.horizon_s or 1.0,
+                                         cfg.clock_horizon_s)
+        norm = self.normalize
+        if norm is not None and norm.norm_obs:
+            rms = norm.obs_rms
+            obs = np.clip((obs - rms.mean) / np.sqrt(rms.var + norm.epsilon),
+                          -norm.clip_obs, norm.clip_obs).astype(np.float32)
+        return obs
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        obs = check_observations(observations, self.n_agents, self.obs_dim)
+        if self.n_agents == 0:
+            return np.zeros((0, 3), dtype=np.int64)
+        actions, _ = self.model.policy.predict(self.preprocess(obs),
+                                               deterministic=self.deterministic)
+        return np.asarray(actions, dtype=np.int64).reshape(self.n_agents, -1)

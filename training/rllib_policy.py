@@ -1,0 +1,161 @@
+"""A policy trained with ``kilo-env train --backend rllib`` behind the baselines
+:class:`~baselines.policy.Policy` protocol.
+
+``RLlibPolicy(path)`` loads the shared RLModule of an RLlib checkpoint, the observation
+statistics of its :class:`~training.rllib_env.SharedObsFilter` and the run's
+``config.json``, and acts for every robot from that robot's observation row after the same
+observation transform as in training (clock mode, normalisation); deterministic by default
+(the most likely value of each MultiDiscrete component). So it runs through the same harness
+and seeds as every other policy::
+
+    make_policy("rllib:runs/rl", env=env)            # a run directory (its final checkpoint),
+    make_policy("rllib:runs/rl/checkpoints/rllib_0000200000", env=env)   # or a checkpoint
+    kilo-env evaluate --policy rllib:runs/rl
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from baselines.policy import check_observations
+from kilo_env.observation import ObservationLayout
+
+__all__ = ["RLlibPolicy", "resolve_rllib_checkpoint"]
+
+_MARKER = "rllib_checkpoint.json"
+
+
+def resolve_rllib_checkpoint(path: str | os.PathLike) -> tuple[Path, Path | None]:
+    """``(checkpoint folder, config.json or None)`` for a run directory (its final
+    ``rllib/`` checkpoint, else its newest numbered one) or an RLlib checkpoint folder."""
+    from training.checkpoint import CHECKPOINT_DIR, CONFIG_FILE, LATEST_FILE
+    from training.rllib_backend import FINAL_DIR
+
+    path = Path(path)
+    ckpt = None
+    if (path / _MARKER).is_file():
+        ckpt = path
+    elif (path / FINAL_DIR / _MARKER).is_file():
+        ckpt = path / FINAL_DIR
+    elif (path / CHECKPOINT_DIR / LATEST_FILE).is_file():
+        latest = json.loads((path / CHECKPOINT_DIR / LATEST_FILE).read_text())
+        candidate = path / CHECKPOINT_DIR / str(latest.get("model", ""))
+        if latest.get("backend") == "rllib" and (candidate / _MARKER).is_file():
+            ckpt = candidate
+    if ckpt is None:
+        raise ValueError(f"no RLlib checkpoint at {path} (give a run directory of "
+                         "kilo-env train --backend rllib, or a checkpoint folder)")
+    config = next((p for p in (ckpt.parent / CONFIG_FILE, ckpt.parent.parent / CONFIG_FILE)
+                   if p.is_file()), None)
+    return ckpt, config
+
+
+class RLlibPolicy:
+    """A saved RLlib PPO checkpoint as a decentralised swarm policy (module docstring).
+
+    Args:
+        path: run directory or checkpoint folder.
+        layout: the env's observation layout (checked against the module's input size).
+        horizon_s: the env's episode length in robot time (for the ``absolute`` and
+            ``episode`` clock modes; ``make_policy`` passes the env's).
+        deterministic: most likely actions (default); False samples them with a generator
+            seeded by :meth:`reset`.
+        torch_threads: torch's (process-wide) thread count; default 1 (a swarm's batch is
+            small); None leaves it alone.
+    """
+
+    def __init__(self, path: str | os.PathLike, layout: ObservationLayout | None = None,
+                 horizon_s: float | None = None, deterministic: bool = True,
+                 torch_threads: int | None = 1):
+        import torch
+        from ray.rllib.connectors.env_to_module import EnvToModulePipeline
+        from ray.rllib.core.rl_module.rl_module import RLModule
+
+        from training.config import TrainConfig
+        from training.rllib_backend import MODULE_ID
+        from training.rllib_env import SharedObsFilter
+
+        if torch_threads is not None:
+            torch.set_num_threads(int(torch_threads))
+        ckpt, config_path = resolve_rllib_checkpoint(path)
+        self.path = ckpt
+        self.module = RLModule.from_checkpoint(
+            ckpt / "learner_group" / "learner" / "rl_module" / MODULE_ID)
+        self.module.eval()
+        self.obs_filter = None
+        connector_dir = ckpt / "env_runner" / "env_to_module_connector"
+        if connector_dir.is_dir():
+            pipeline = EnvToModulePipeline.from_checkpoint(connector_dir)
+            self.obs_filter = next((c for c in pipeline.connectors
+                                    if isinstance(c, SharedObsFilter)), None)
+        self.train_config = TrainConfig.load(config_path) if config_path is not None else None
+        self.obs_dim = int(self.module.observation_space.shape[0])
+        self.nvec = np.asarray(self.module.action_space.nvec, dtype=np.int64)
+        if layout is not None and layout.size != self.obs_dim:
+            raise ValueError(f"the RLlib policy at {ckpt} takes {self.obs_dim} observation "
+                             f"values, the env gives {layout.size} (n_signals / "
+                             "max_neighbours differ from training)")
+        if layout is not None and int(self.nvec[-1]) != layout.n_signals:
+            raise ValueError(f"the RLlib policy at {ckpt} emits {self.nvec[-1]} signals, the "
+                             f"env has {layout.n_signals}")
+        self.layout = layout
+        self.horizon_s = horizon_s
+        self.deterministic = bool(deterministic)
+        self.n_agents = 0
+        self._generator = torch.Generator()
+
+    @classmethod
+    def for_env(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any) -> RLlibPolicy:
+        """A policy for ``env`` (a kilo_env ParallelEnv; None: no layout/horizon checks)."""
+        if env is not None:
+            kwargs.setdefault("layout", env.layout)
+            kwargs.setdefault("horizon_s", env.horizon_s)
+        return cls(path, **kwargs)
+
+    def reset(self, seed: int | None, n_agents: int) -> None:
+        if isinstance(n_agents, bool) or not isinstance(n_agents, int | np.integer) or n_agents < 0:
+            raise ValueError(f"n_agents must be an integer >= 0, got {n_agents!r}")
+        self.n_agents = int(n_agents)
+        if seed is not None:
+            self._generator.manual_seed(int(seed))
+        else:
+            self._generator.seed()
+
+    def preprocess(self, observations: np.ndarray) -> np.ndarray:
+        """The observations as the network saw them in training."""
+        from training.envs import transform_observations
+
+        obs = np.asarray(observations, dtype=np.float32)
+        cfg = self.train_config
+        if cfg is not None:
+            if cfg.clock != "mask" and self.horizon_s is None:
+                raise ValueError(f"clock mode {cfg.clock!r} needs horizon_s (the env's episode "
+                                 "length); build the policy with for_env(path, env)")
+            obs = transform_observations(obs, cfg.clock, self.horizon_s or 1.0,
+                                         cfg.clock_horizon_s)
+        if self.obs_filter is not None:
+            obs = np.asarray(self.obs_filter.normalise(obs), dtype=np.float32)
+        return obs
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        import torch
+
+        obs = check_observations(observations, self.n_agents, self.obs_dim)
+        if self.n_agents == 0:
+            return np.zeros((0, 3), dtype=np.int64)
+        with torch.no_grad():
+            out = self.module.forward_inference({"obs": torch.from_numpy(self.preprocess(obs))})
+        logits = out["action_dist_inputs"]
+        parts = torch.split(logits, [int(k) for k in self.nvec], dim=-1)
+        if self.deterministic:
+            actions = [p.argmax(dim=-1) for p in parts]
+        else:
+            actions = [torch.multinomial(torch.softmax(p, dim=-1), 1,
+                                         generator=self._generator).squeeze(-1)
+                       for p in parts]
+        return torch.stack(actions, dim=-1).numpy().astype(np.int64)

@@ -1,0 +1,241 @@
+"""Shared-policy PPO on Kilobot swarms: one MLP acts for every robot of every swarm.
+
+The loop, CleanRL-style in plain sight:
+
+1. fix the seeds and torch's thread count; save ``DIR/config.json``;
+2. for every curriculum stage (swarm size, episode length) build its env
+   (:func:`training.envs.make_stage_env`, VecNormalize statistics carried over) and let SB3's
+   PPO learn until the stage's share of the agent-steps is done;
+3. checkpoint every ``checkpoint_every`` agent-steps, at the end of every stage and on
+   Ctrl-C / SIGTERM; ``resume=True`` continues from the newest checkpoint;
+4. write ``DIR/model.zip``, ``DIR/vecnormalize.pkl`` and ``DIR/train.json``.
+
+Determinism: the same config and seed give the same weights (SB3 seeds python, numpy, torch and
+the env; torch runs with a fixed number of threads; every stage's env is seeded from the run
+seed and the stage). A resumed run is not bit-identical to an uninterrupted one: its swarms
+restart their episodes at the checkpoint.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.logger import Logger, configure
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import VecNormalize
+
+from training.callbacks import (
+    CheckpointCallback,
+    EpisodeMetricsCallback,
+    ProgressBarCallback,
+    WallClock,
+)
+from training.checkpoint import (
+    CONFIG_FILE,
+    MODEL_FILE,
+    NORMALIZE_FILE,
+    SUMMARY_FILE,
+    CheckpointState,
+    load_normalize_stats,
+    read_checkpoint,
+    save_model,
+    write_checkpoint,
+    write_json,
+)
+from training.config import TrainConfig
+from training.envs import make_stage_env
+
+
+class TrainingInterrupted(Exception):
+    """Raised by :func:`train` after it checkpointed an interrupted run."""
+
+    def __init__(self, state: CheckpointState):
+        super().__init__(f"interrupted at {state.num_timesteps} agent-steps; checkpoint written")
+        self.state = state
+
+
+RESUME_STREAM = 1_000_000
+"""Seed stream of the torch/numpy generators of a resumed run."""
+
+
+def _saver(run_dir: Path, model: PPO, env: VecNormalize, stage: int,
+           clock: WallClock) -> Callable[[], None]:
+    def save() -> None:
+        write_checkpoint(run_dir, model, env, stage, clock.elapsed())
+
+    return save
+
+
+def stage_seed(seed: int, stage: int, start_step: int) -> int:
+    """The env seed of a stage that starts at agent-step ``start_step``."""
+    return int(np.random.SeedSequence([seed, stage, start_step]).generate_state(1)[0])
+
+
+def build_model(config: TrainConfig, env: VecNormalize, tensorboard: bool = True) -> PPO:
+    p = config.ppo
+    return PPO(
+        "MlpPolicy",
+        env,
+        learning_rate=p.learning_rate,
+        n_steps=p.n_steps,
+        batch_size=p.batch_size,
+        n_epochs=p.n_epochs,
+        gamma=p.gamma,
+        gae_lambda=p.gae_lambda,
+        clip_range=p.clip_range,
+        ent_coef=p.ent_coef,
+        vf_coef=p.vf_coef,
+        max_grad_norm=p.max_grad_norm,
+        target_kl=p.target_kl,
+        policy_kwargs={"net_arch": list(p.net_arch)},
+        seed=config.seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+class StopRequest(BaseCallback):
+    """Ends ``learn()`` cleanly at the next env step after SIGINT (Ctrl-C) or SIGTERM
+    (``kill``) arrived; a second SIGINT interrupts at once.
+
+    The handlers only set a flag: raising KeyboardInterrupt from a handler could surface in
+    the middle of a compiled kernel (numba turns it into a SystemError) or a file write.
+    """
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.requested = False
+
+    def handle(self, signum: int, frame: Any) -> None:
+        if self.requested and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def _on_step(self) -> bool:
+        return not self.requested
+
+
+@contextlib.contextmanager
+def _stop_on_signals(stop: StopRequest) -> Iterator[None]:
+    previous = {}
+    try:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            previous[sig] = signal.signal(sig, stop.handle)
+    except ValueError:  # not the main thread: no handlers, Ctrl-C raises as usual
+        pass
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+def train(config: TrainConfig, out_dir: str | Path, resume: bool = False,
+          progress: bool = True, tensorboard: bool = True,
+          callbacks: Sequence[BaseCallback] = ()) -> Path:
+    """Train, or with ``resume`` continue, the run in ``out_dir``; returns the model path.
+
+    ``resume``: the config must equal the saved ``DIR/config.json`` except for
+    ``total_steps`` (a run may be extended or shortened). ``callbacks``: extra SB3 callbacks,
+    run after the built-in ones in every stage. Raises :class:`TrainingInterrupted` after
+    checkpointing on Ctrl-C or SIGTERM (see :class:`StopRequest`) or a KeyboardInterrupt.
+    """
+    run_dir = Path(out_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    state = read_checkpoint(run_dir) if resume else None
+    if resume:
+        saved = TrainConfig.load(run_dir / CONFIG_FILE).to_dict()
+        wanted = config.to_dict()
+        differ = sorted(k for k in wanted if k != "total_steps" and wanted[k] != saved[k])
+        if differ:
+            raise ValueError(f"resume: {differ} differ from {run_dir / CONFIG_FILE}; resume "
+                             "with the saved config (only total_steps may change)")
+    config.save(run_dir / CONFIG_FILE)
+    torch.set_num_threads(config.torch_threads)
+    set_random_seed(config.seed)
+    clock = WallClock(state.wall_time_s if state else 0.0)
+    start = state.num_timesteps if state else 0
+    bounds = config.stage_bounds()
+    model: PPO | None = None
+    env: VecNormalize | None = None
+    logger: Logger | None = None
+    stage = 0
+    stop = StopRequest()
+    with _stop_on_signals(stop):
+        try:
+            for stage, end in enumerate(bounds):
+                done = model.num_timesteps if model is not None else start
+                if done >= end:
+                    continue
+                env = make_stage_env(config, stage, stage_seed(config.seed, stage, done), env)
+                if model is None:
+                    model = _new_or_resumed(config, env, state, run_dir)
+                else:
+                    model.set_env(env)
+                if logger is None:
+                    logger = _logger(run_dir, tensorboard, start)
+                model.set_logger(logger)
+                metrics = EpisodeMetricsCallback(stage)
+                stage_callbacks = CallbackList([
+                    metrics,
+                    ProgressBarCallback(config.total_steps, metrics, progress),
+                    CheckpointCallback(config.checkpoint_every,
+                                       _saver(run_dir, model, env, stage, clock)),
+                    *callbacks,
+                    stop,
+                ])
+                model.learn(end - model.num_timesteps, callback=stage_callbacks,
+                            reset_num_timesteps=False)
+                if stop.requested:
+                    raise KeyboardInterrupt
+                write_checkpoint(run_dir, model, env, stage, clock.elapsed())
+        except KeyboardInterrupt:
+            if model is None:
+                raise
+            state = write_checkpoint(run_dir, model, env, stage, clock.elapsed())
+            raise TrainingInterrupted(state) from None
+    if model is None:  # a finished run: nothing left to do
+        return run_dir / MODEL_FILE
+    save_model(model, env, run_dir / MODEL_FILE, run_dir / NORMALIZE_FILE)
+    write_json(run_dir / SUMMARY_FILE, {
+        "num_timesteps": int(model.num_timesteps),
+        "wall_time_s": clock.elapsed(),
+        "stage_bounds": bounds,
+        "torch_threads": config.torch_threads,
+    })
+    if env is not None:
+        env.close()
+    return run_dir / MODEL_FILE
+
+
+def _logger(run_dir: Path, tensorboard: bool, start: int) -> Logger:
+    """TensorBoard events and ``progress.csv`` in ``DIR/tb``; a resumed run keeps the earlier
+    CSV as ``progress_<steps>.csv``."""
+    if not tensorboard:
+        return configure(None, [])
+    tb = run_dir / "tb"
+    csv = tb / "progress.csv"
+    if start and csv.exists():
+        os.replace(csv, tb / f"progress_{start:010d}.csv")
+    return configure(str(tb), ["tensorboard", "csv"])
+
+
+def _new_or_resumed(config: TrainConfig, env: VecNormalize, state: CheckpointState | None,
+                    run_dir: Path) -> PPO:
+    if state is None:
+        return build_model(config, env)
+    ckpt = run_dir / "checkpoints"
+    stats = load_normalize_stats(ckpt / state.vecnormalize)
+    env.obs_rms, env.ret_rms = stats.obs_rms, stats.ret_rms
+    model = PPO.load(ckpt / state.model, env=env, device="cpu")
+    set_random_seed(stage_seed(config.seed, RESUME_STREAM, state.num_timesteps))
+    return model
