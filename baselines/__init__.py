@@ -41,15 +41,28 @@ POLICY_NAMES = ("paper", "individual", "diffusion", "random")
 
 
 def make_policy(name: str, env: Any = None, **kwargs: Any) -> Policy:
-    """A policy by name: ``paper``, ``individual``, ``diffusion`` or ``random``.
+    """A policy by name: ``paper``, ``individual``, ``diffusion``, ``random``,
+    ``ppo:PATH`` (a trained model, :class:`training.policy.PPOPolicy`) or ``rllib:PATH`` (a
+    model trained with RLlib, :class:`training.rllib_policy.RLlibPolicy`).
 
     ``env`` (optional): a kilo_env env to take the observation layout from (and, for
     ``paper``, ``r_comm_mm`` and ``dt_s``). Keywords go to the policy: for ``paper`` any
     :class:`PaperParams` field (or ``params=``) and ``layout=``; for ``individual`` ``t_sw``,
     ``cbpt`` and ``layout``; for the others ``layout``.
     """
+    if isinstance(name, str) and name.startswith("ppo:"):
+        # A trained shared PPO model (needs the `training` extra): ``ppo:RUN_DIR_OR_ZIP``.
+        from training.policy import PPOPolicy
+
+        return PPOPolicy.for_env(name.removeprefix("ppo:"), env, **kwargs)
+    if isinstance(name, str) and name.startswith("rllib:"):
+        # A shared policy trained with RLlib (needs the `scale` extra): ``rllib:RUN_OR_CKPT``.
+        from training.rllib_policy import RLlibPolicy
+
+        return RLlibPolicy.for_env(name.removeprefix("rllib:"), env, **kwargs)
     if name not in POLICY_NAMES:
-        raise ValueError(f"unknown policy {name!r}; choose one of {POLICY_NAMES}")
+        raise ValueError(f"unknown policy {name!r}; choose one of {POLICY_NAMES} "
+                         "or ppo:PATH or rllib:PATH")
     if env is not None:
         if "layout" in kwargs:
             raise ValueError("pass either env= or layout=, not both")
