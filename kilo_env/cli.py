@@ -86,6 +86,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     figures.add_arguments(fig)
 
+    from kilo_env import bench
+
+    bench.add_arguments(sub.add_parser(
+        "bench", help="measure speed against the targets and the peers (mpe2, VMAS)"))
+
     from training.cli import add_compare_arguments, add_train_arguments
 
     add_train_arguments(sub.add_parser("train", help="train one shared PPO policy for all robots"))
@@ -137,6 +142,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from baselines import figures
 
         return figures.run(args)
+    if args.command == "bench":
+        from kilo_env import bench
+
+        return bench.run(args)
     if args.command in ("train", "compare"):
         from training import cli as training_cli
 

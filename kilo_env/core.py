@@ -12,17 +12,25 @@ One :meth:`SwarmSim.step` is one control step of every robot of every swarm:
    with the sender's estimate, its signal and a noisy distance estimate in mm.
 
 Nothing here loops over robots in Python; loops run over substeps and contact passes.
-All randomness comes from one seeded ``numpy.random.Generator``.
+All randomness comes from one seeded ``numpy.random.Generator``, always drawn by numpy in the
+same order (motion noise, light noise, then per link message loss and distance noise).
+
+Two backends (:mod:`kilo_env._fast`): ``numpy`` (the whole-array code below) and ``numba``
+(compiled kernels that repeat it operation for operation, swarm by swarm, with cell lists
+instead of dense pair searches). Same seed, same backend: the same trajectory bit for bit;
+the two backends agree up to floating-point rounding of the math library (bit for bit where
+it matches numpy's, as on the machines tested).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from kilo_env import _fast
 from kilo_env.actions import N_MOTIONS, N_UPDATES, Motion, Update
 from kilo_env.config import SwarmConfig
 from kilo_env.fields import LIGHT_MAX
-from kilo_env.neighbours import Pairs, pairs_within
+from kilo_env.neighbours import DENSE_MAX_N, Pairs, pairs_within
 
 CONTACT_PASSES = 500
 """Most contact-resolution passes per substep; passes stop as soon as no pair overlaps."""
@@ -56,11 +64,16 @@ class SwarmSim:
     nb_dist_mm     (B, N, K)    distance estimates of the K nearest heard neighbours [mm]
     nb_estimate    (B, N, K)    their estimates [sensor units]
     nb_signal      (B, N, K)    their signals
-    links          Pairs        true pairs closer than ``r_comm_m`` (flat indices)
+    links          Pairs        true pairs closer than ``r_comm_m`` (flat indices; empty
+                                before the first reset)
     ============== ============ ============================================================
+
+    ``backend`` (``"numpy"`` or ``"numba"``, default :func:`kilo_env._fast.get_backend`)
+    selects the implementation; it may be changed between steps.
     """
 
-    def __init__(self, config: SwarmConfig, n_swarms: int = 1, max_neighbours: int = 8):
+    def __init__(self, config: SwarmConfig, n_swarms: int = 1, max_neighbours: int = 8,
+                 backend: str | None = None):
         if not isinstance(config, SwarmConfig):
             raise ValueError(f"config must be a SwarmConfig, got {type(config).__name__}")
         if isinstance(n_swarms, bool) or not isinstance(n_swarms, int | np.integer) or n_swarms < 1:
@@ -68,6 +81,7 @@ class SwarmSim:
         if (isinstance(max_neighbours, bool) or not isinstance(max_neighbours, int | np.integer)
                 or max_neighbours < 1):
             raise ValueError(f"max_neighbours must be an integer >= 1, got {max_neighbours!r}")
+        self.backend = _fast.resolve(backend)
         self.config = config
         self.field = config.field
         self.n_swarms = int(n_swarms)
@@ -91,8 +105,11 @@ class SwarmSim:
         self.nb_dist_mm = np.zeros((b, n, k))
         self.nb_estimate = np.zeros((b, n, k))
         self.nb_signal = np.zeros((b, n, k), dtype=np.int64)
-        self.links = pairs_within(self.pos, config.r_comm_m)
+        empty = np.zeros(0, dtype=np.intp)
+        self.links = Pairs(empty, empty, np.zeros(0))  # all robots at the origin until reset
         self.action_nvec = np.array([N_MOTIONS, N_UPDATES, config.n_signals], dtype=np.int64)
+        self._kernel_params: tuple[np.ndarray, np.ndarray] | None = None
+        self._contact_stats = np.zeros(len(_fast.CONTACT_STATS), dtype=np.int64)
 
     # ------------------------------------------------------------------ time
     @property
@@ -129,7 +146,7 @@ class SwarmSim:
         self.last_action[idx] = 0
         self.steps[idx] = 0
         pos = self.pos[idx]
-        resolve_contacts(pos, cfg.radius_m)
+        resolve_contacts(pos, cfg.radius_m, backend=self.backend)
         self.pos[idx] = pos
         self._sense_light(idx)
         self.light_prev[idx] = self.light[idx]
@@ -145,6 +162,11 @@ class SwarmSim:
         shape = (self.n_swarms, self.n_robots, 3)
         if a.shape != shape:
             raise ValueError(f"actions must have shape {shape}, got {a.shape}")
+        if a.dtype == np.int64:  # the common case: no dtype checks, no conversion
+            a = np.array(a, order="C")
+            if (a < 0).any() or (a >= self.action_nvec).any():
+                self._raise_bad_action(a)
+            return a
         if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer)
                                    or np.issubdtype(a.dtype, np.floating)):
             raise ValueError(f"actions must be integers, got dtype {a.dtype}")
@@ -154,19 +176,28 @@ class SwarmSim:
             if np.any(a != np.round(a)):
                 raise ValueError("actions must be integer-valued, got non-integer values")
         a = a.astype(np.int64)
-        bad = (a < 0) | (a >= self.action_nvec)
-        if bad.any():
-            b, n, k = np.argwhere(bad)[0]
-            raise ValueError(
-                f"action component {k} of robot {n} (swarm {b}) is {a[b, n, k]}, "
-                f"allowed 0..{self.action_nvec[k] - 1}"
-            )
+        if (a < 0).any() or (a >= self.action_nvec).any():
+            self._raise_bad_action(a)
         return a
+
+    def _raise_bad_action(self, a: np.ndarray) -> None:
+        bad = (a < 0) | (a >= self.action_nvec)
+        b, n, k = np.argwhere(bad)[0]
+        raise ValueError(
+            f"action component {k} of robot {n} (swarm {b}) is {a[b, n, k]}, "
+            f"allowed 0..{self.action_nvec[k] - 1}"
+        )
 
     def step(self, actions: np.ndarray) -> None:
         """Advance every swarm one control step. ``actions``: ``(B, N, 3)`` integers
         (motion, update, signal); validated before any state changes."""
-        a = self.check_actions(actions)
+        self._step_checked(self.check_actions(actions))
+
+    def _step_checked(self, a: np.ndarray) -> None:
+        """:meth:`step` with actions already checked by :meth:`check_actions`."""
+        if self.backend == "numba":
+            self._step_numba(a)
+            return
         self._update_estimates(a[..., 1])
         self.signal[:] = a[..., 2]
         self._move(a[..., 0])
@@ -174,6 +205,38 @@ class SwarmSim:
         self.steps += 1
         self._sense_light()
         self._sense_messages()
+
+    def _step_numba(self, a: np.ndarray) -> None:
+        """:meth:`step` with the compiled kernels: the same draws in the same order."""
+        cfg = self.config
+        b, n = self.n_swarms, self.n_robots
+        unoise = self.rng.uniform(-cfg.motion_noise, cfg.motion_noise, size=(b, n, 2))
+        lnoise = self.rng.standard_normal((b, n))  # _sense_light's draw, made early
+        threads = min(_fast.get_threads(), b)
+        if self._kernel_params is None:
+            m, w = cfg.neighbour_memory, cfg.firmware_neighbour_weight
+            fpar = np.array([
+                cfg.alpha, 1.0 - cfg.alpha, m, 1.0 - m, w, 1.0 - m - w, cfg.forward_speed_mps,
+                cfg.turn_rate_radps * cfg.wheelbase_m, cfg.wheelbase_m, cfg.dt_s / cfg.substeps,
+                2.0 * cfg.radius_m, _fast.candidate_margin(n), CONTACT_TOLERANCE_M,
+                0.5 * CONTACT_RELAXATION, cfg.r_comm_m], dtype=np.float64)
+            ipar = np.array([cfg.substeps, CONTACT_PASSES, _link_mode(n), _fast.BRUTE_MAX_N],
+                            dtype=np.int64)
+            self._kernel_params = (fpar, ipar)
+        fpar, ipar = self._kernel_params
+        state = (a, self.estimate, self.light, self.heard_count, self.heard_sum,
+                 self.sample_count, self.pos, self.heading, self.leg_gain, unoise, self.signal,
+                 self.last_action, fpar, ipar)
+        if threads < 2:
+            result = _fast.step_kernel(*state)
+        else:
+            result = _fast.step_kernel_parallel(*state, threads)
+        est, count, heading, li, lj, ld, self._contact_stats = result
+        self.estimate, self.sample_count, self.heading = est, count, heading
+        self.steps += 1
+        self._sense_light(noise=lnoise)
+        self.links = Pairs(li, lj, ld)
+        self._deliver(None, self.links)
 
     # ------------------------------------------------------------------ estimates
     def _update_estimates(self, rule: np.ndarray) -> None:
@@ -224,12 +287,28 @@ class SwarmSim:
             resolve_contacts(self.pos, cfg.radius_m)
 
     # ------------------------------------------------------------------ sensing
-    def _sense_light(self, swarms: np.ndarray | None = None) -> None:
-        """A noisy light reading for every robot of ``swarms`` (default all)."""
+    def _sense_light(self, swarms: np.ndarray | None = None,
+                     noise: np.ndarray | None = None) -> None:
+        """A noisy light reading for every robot of ``swarms`` (default all); ``noise``: the
+        standard normal draws if already made."""
         cfg = self.config
+        if swarms is None and self.backend == "numba":
+            vals = np.asarray(self._field_at(self.pos, self.time_s), dtype=np.float64)
+            if noise is None:
+                noise = self.rng.standard_normal(vals.shape)
+            if vals.shape == self.light.shape:
+                _fast.light_kernel(vals, noise, float(cfg.light_noise), self.light,
+                                   self.light_prev, LIGHT_MAX)
+                return
+            noisy = vals + cfg.light_noise * noise
+            self.light_prev[:] = self.light
+            self.light[:] = np.clip(noisy, 0.0, LIGHT_MAX)
+            return
         idx = np.arange(self.n_swarms) if swarms is None else swarms
         vals = self._field_at(self.pos[idx], self.time_s[idx])
-        noisy = vals + cfg.light_noise * self.rng.standard_normal(vals.shape)
+        if noise is None:
+            noise = self.rng.standard_normal(vals.shape)
+        noisy = vals + cfg.light_noise * noise
         self.light_prev[idx] = self.light[idx]
         self.light[idx] = np.clip(noisy, 0.0, LIGHT_MAX)
 
@@ -245,8 +324,12 @@ class SwarmSim:
         n, k = self.n_robots, self.max_neighbours
         idx = np.arange(self.n_swarms) if swarms is None else swarms
         m = len(idx)
-        links = pairs_within(self.pos[idx], cfg.r_comm_m)
-        self.links = links if swarms is None else pairs_within(self.pos, cfg.r_comm_m)
+        links = pairs_within(self.pos[idx], cfg.r_comm_m, backend=self.backend)
+        self.links = (links if swarms is None
+                      else pairs_within(self.pos, cfg.r_comm_m, backend=self.backend))
+        if self.backend == "numba":
+            self._deliver(None if swarms is None else idx, links)
+            return
         recv = np.concatenate([links.i, links.j])
         send = np.concatenate([links.j, links.i])
         dist_mm = np.concatenate([links.dist, links.dist]) * 1000.0
@@ -273,6 +356,38 @@ class SwarmSim:
             flat[slot] = values
             table[idx] = flat.reshape(m, n, k)
 
+    def _deliver(self, idx: np.ndarray | None, links: Pairs) -> None:
+        """The numba path of :meth:`_sense_messages`: ``links`` are the pairs of swarms
+        ``idx`` (default all), flat over those swarms."""
+        cfg = self.config
+        k = self.max_neighbours
+        size = 2 * links.n
+        u = self.rng.uniform(size=size)
+        g = self.rng.standard_normal(size)
+        args = (links.i, links.j, links.dist, u, g, cfg.p_heard, float(cfg.distance_noise_mm),
+                float(cfg.min_distance_mm))
+        if idx is None:  # the kernel writes the tables in place
+            tables = (self.estimate, self.signal, self.heard_count, self.heard_sum,
+                      self.nb_mask, self.nb_dist_mm, self.nb_estimate, self.nb_signal)
+            threads = min(_fast.get_threads(), self.n_swarms)
+            if threads < 2:
+                _fast.sense_kernel(*args, *tables)
+            else:
+                _fast.sense_kernel_parallel(*args, *tables, threads)
+            return
+        m, n = len(idx), self.n_robots
+        hc, hs = np.empty((m, n), np.int64), np.empty((m, n))
+        mask, dist = np.empty((m, n, k), bool), np.empty((m, n, k))
+        est, sig = np.empty((m, n, k)), np.empty((m, n, k), np.int64)
+        _fast.sense_kernel(*args, self.estimate[idx], self.signal[idx], hc, hs, mask, dist, est,
+                           sig)
+        self.heard_count[idx] = hc
+        self.heard_sum[idx] = hs
+        self.nb_mask[idx] = mask
+        self.nb_dist_mm[idx] = dist
+        self.nb_estimate[idx] = est
+        self.nb_signal[idx] = sig
+
     # ------------------------------------------------------------------ truth
     def true_field(self) -> np.ndarray:
         """The noise-free field at every robot, ``(B, N)`` [sensor units]."""
@@ -286,20 +401,34 @@ class SwarmSim:
         return links.i[keep] - lo, links.j[keep] - lo
 
 
-def resolve_contacts(pos: np.ndarray, radius_m: float) -> None:
+def resolve_contacts(pos: np.ndarray, radius_m: float, backend: str | None = None) -> None:
     """Push overlapping disks of ``pos`` ``(B, N, 2)`` apart, in place, until none overlaps.
 
     Simultaneous over-relaxed pushes along the centre lines over a candidate pair list; the
     list is rebuilt whenever a robot has moved more than half its margin since it was built,
-    so pairs that come into contact during the passes are never missed.
+    so pairs that come into contact during the passes are never missed. The pushes depend
+    only on the overlapping pairs (taken in ``(i, j)`` order), not on the candidate list.
+    ``backend``: ``"numpy"`` or ``"numba"`` (default the current one).
     """
+    if _fast.resolve(backend) == "numba":
+        work = pos
+        if (type(pos) is not np.ndarray or pos.dtype != np.float64
+                or not pos.flags.c_contiguous or not pos.flags.writeable):
+            work = np.array(pos, dtype=np.float64, order="C")
+        _fast.resolve_batch(work, 2.0 * radius_m, _fast.candidate_margin(pos.shape[1]),
+                            CONTACT_PASSES,
+                            CONTACT_TOLERANCE_M, 0.5 * CONTACT_RELAXATION, _fast.BRUTE_MAX_N)
+        if work is not pos:
+            pos[...] = work
+        return
     diameter = 2.0 * radius_m
+    half_margin2 = (0.5 * CONTACT_MARGIN_M) ** 2
     flat = pos.reshape(-1, 2)  # a view: updates land in pos
     n_flat = len(flat)
     cand, anchor = None, None
     for _ in range(CONTACT_PASSES):
-        if cand is None or np.max(np.abs(flat - anchor)) > 0.5 * CONTACT_MARGIN_M:
-            cand = pairs_within(pos, diameter + CONTACT_MARGIN_M)
+        if cand is None or _max_moved2(flat, anchor) > half_margin2:
+            cand = pairs_within(pos, diameter + CONTACT_MARGIN_M, backend="numpy")
             anchor = flat.copy()
             if cand.n == 0:
                 return
@@ -319,6 +448,18 @@ def resolve_contacts(pos: np.ndarray, radius_m: float) -> None:
         for axis in (0, 1):
             flat[:, axis] += np.bincount(ih, push[:, axis], n_flat)
             flat[:, axis] -= np.bincount(jh, push[:, axis], n_flat)
+
+
+def _max_moved2(flat: np.ndarray, anchor: np.ndarray) -> float:
+    """Largest squared displacement of a robot since ``anchor``."""
+    d = flat - anchor
+    return float(np.max(d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1]))
+
+
+def _link_mode(n: int) -> int:
+    """How the numba kernels compute link distances for swarms of ``n`` robots: as the numpy
+    backend's search for that size does."""
+    return _fast.MODE_SQRT if n <= DENSE_MAX_N else _fast.MODE_HYPOT
 
 
 def _hex_patch(n: int, spacing_m: float) -> np.ndarray:

@@ -98,6 +98,7 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
         self.horizon_s = config.max_cycles * swarm.dt_s
         self.possible_agents = [f"{AGENT_PREFIX}{i}" for i in range(swarm.n_robots)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
+        self._all_agents = frozenset(self.possible_agents)
         self.agents: list[str] = []
         obs_space = self.layout.space()
         act_space = spaces.MultiDiscrete([N_MOTIONS, N_UPDATES, swarm.n_signals])
@@ -139,8 +140,8 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
             raise RuntimeError("call reset() before step()")
         if not self.agents:
             raise RuntimeError("the episode is over (all agents truncated); call reset()")
-        batch = self._actions_to_array(actions)
-        self.sim.step(batch)
+        batch = self._actions_to_array(actions)  # checked by sim.check_actions
+        self.sim._step_checked(batch)
         shares = reward_shares(self.sim, REWARD_TERMS)
         per_robot = combine(shares, self.config.reward_weights)[0]
         swarm_reward = float(per_robot.sum())
@@ -148,7 +149,8 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
             rewards = dict.fromkeys(self.agents, swarm_reward)
         else:
             rewards = dict(zip(self.agents, per_robot.tolist(), strict=True))
-        terms = {name: float(share[0].sum()) for name, share in shares.items()}
+        sums = np.stack([share[0] for share in shares.values()]).sum(axis=-1)  # = share[0].sum()
+        terms = dict(zip(shares, sums.tolist(), strict=True))
         info = {"reward_terms": terms, "reward_swarm": swarm_reward}
         infos = {a: info for a in self.agents}
         obs = self._observations()
@@ -162,6 +164,22 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
         return obs, rewards, terminations, truncations, infos
 
     def _actions_to_array(self, actions: dict[str, Any]) -> np.ndarray:
+        if (type(actions) is dict and len(actions) == len(self.agents)
+                and len(self.agents) == len(self._all_agents)
+                and actions.keys() == self._all_agents):
+            # the common case: every agent alive and given an action; one array, checked once
+            try:
+                batch = np.asarray([actions[a] for a in self.agents])
+            except (ValueError, TypeError):
+                batch = None
+            if batch is not None and batch.shape == (len(self.agents), 3):
+                try:
+                    return self.sim.check_actions(batch[None])
+                except ValueError as err:
+                    raise ValueError(f"invalid action: {err}") from None
+        return self._actions_to_array_checked(actions)
+
+    def _actions_to_array_checked(self, actions: dict[str, Any]) -> np.ndarray:
         if not isinstance(actions, dict):
             raise ValueError(
                 f"actions must be a dict agent -> action, got {type(actions).__name__}"

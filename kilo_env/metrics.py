@@ -16,6 +16,8 @@ from __future__ import annotations
 import networkx as nx
 import numpy as np
 
+from kilo_env import _fast
+
 __all__ = [
     "averaging_matrix",
     "connected_component_labels",
@@ -238,6 +240,9 @@ def connected_component_labels(i, j, n: int) -> np.ndarray:
     parent = np.arange(n, dtype=np.int64)
     if i.size == 0:
         return parent
+    if (_fast.get_backend() == "numba" and i.size == j.size
+            and min(i.min(), j.min()) >= 0 and max(i.max(), j.max()) < n):
+        return _fast.component_labels(i, j, n)  # union-find, the same labels
     while True:
         pi, pj = parent[i], parent[j]
         differ = pi != pj

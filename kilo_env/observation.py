@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from gymnasium import spaces
 
+from kilo_env import _fast
 from kilo_env.actions import N_MOTIONS, N_UPDATES
 from kilo_env.core import SwarmSim
 from kilo_env.fields import LIGHT_MAX
@@ -76,9 +77,22 @@ class ObservationLayout:
 
 
 def build_observations(sim: SwarmSim, layout: ObservationLayout, horizon_s: float) -> np.ndarray:
-    """Observations of every robot of every swarm, ``(B, N, layout.size)`` float32."""
+    """Observations of every robot of every swarm, ``(B, N, layout.size)`` float32
+    (computed by ``sim.backend``; both backends give the same values)."""
     b, n = sim.n_swarms, sim.n_robots
     k, s = layout.max_neighbours, layout.n_signals
+    if sim.backend == "numba" and k == sim.max_neighbours:
+        out = np.empty((b, n, layout.size), dtype=np.float32)
+        clock = np.minimum(sim.time_s / horizon_s, 1.0)
+        args = (out, sim.light, sim.light_prev, sim.estimate, clock, sim.heard_count,
+                sim.last_action, sim.nb_mask, sim.nb_dist_mm, sim.nb_estimate, sim.nb_signal,
+                N_MOTIONS, N_UPDATES, s, sim.config.r_comm_m * 1000.0, DIST_MAX, LIGHT_MAX)
+        threads = min(_fast.get_threads(), b)
+        if threads < 2:
+            _fast.observation_kernel(*args)
+        else:
+            _fast.observation_kernel_parallel(*args, threads)
+        return out
     out = np.zeros((b, n, layout.size), dtype=np.float32)
     out[..., 0] = sim.light / LIGHT_MAX
     out[..., 1] = (sim.light - sim.light_prev) / LIGHT_MAX

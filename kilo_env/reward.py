@@ -22,13 +22,15 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from kilo_env import _fast
 from kilo_env.config import REWARD_TERMS
 from kilo_env.core import SwarmSim
 from kilo_env.metrics import connected_component_labels, error_shares
 
 
 def reward_shares(sim: SwarmSim, terms: tuple[str, ...] = REWARD_TERMS) -> dict[str, np.ndarray]:
-    """Per-robot shares ``(B, N)`` of the requested reward terms."""
+    """Per-robot shares ``(B, N)`` of the requested reward terms (computed by
+    ``sim.backend``; both backends give the same values)."""
     field = sim.field
     if field.time_varying:
         times = [float(t) for t in sim.time_s]
@@ -37,6 +39,8 @@ def reward_shares(sim: SwarmSim, terms: tuple[str, ...] = REWARD_TERMS) -> dict[
     else:
         z_gt = np.full(sim.n_swarms, field.z_gt())
         var = np.full((sim.n_swarms, 1), field.variance())
+    if sim.backend == "numba":
+        return _shares_numba(sim, terms, z_gt, var)
     out: dict[str, np.ndarray] = {}
     for prefix, values in (("", sim.estimate), ("spatial_", None)):
         wanted = [f"{prefix}{name}" for name in ("trueness", "precision", "accuracy")]
@@ -58,10 +62,42 @@ def reward_shares(sim: SwarmSim, terms: tuple[str, ...] = REWARD_TERMS) -> dict[
     return out
 
 
+def _shares_numba(sim: SwarmSim, terms: tuple[str, ...], z_gt: np.ndarray,
+                  var: np.ndarray) -> dict[str, np.ndarray]:
+    """:func:`reward_shares` with one compiled kernel; the means are numpy's, so every share
+    is bit for bit the numpy path's. The shares are views of one ``(8, B, N)`` array."""
+    b, n = sim.n_swarms, sim.n_robots
+    want_est = any(t in terms for t in ("accuracy", "trueness", "precision"))
+    want_sp = any(t in terms for t in ("spatial_accuracy", "spatial_trueness",
+                                       "spatial_precision"))
+    want_lost = "lost" in terms
+    est = sim.estimate
+    zc_est = est.mean(axis=-1) if want_est and n else np.zeros(b)
+    spatial = np.asarray(sim.true_field(), dtype=np.float64) if want_sp else est
+    zc_sp = spatial.mean(axis=-1) if want_sp and n else np.zeros(b)
+    giant = in_giant_component(sim) if want_lost else np.zeros((b, n), dtype=bool)
+    out = np.empty((len(REWARD_TERMS), b, n))
+    _fast.shares_kernel(out, est, zc_est, spatial, zc_sp, np.asarray(z_gt, dtype=np.float64),
+                        np.asarray(var, dtype=np.float64).reshape(b), giant, sim.pos,
+                        float(sim.field.roi_half_width_m), want_est, want_sp, want_lost,
+                        "outside_roi" in terms)
+    return {name: out[_TERM_INDEX[name]] for name in _NUMPY_ORDER if name in terms}
+
+
+_TERM_INDEX = {name: k for k, name in enumerate(REWARD_TERMS)}
+_NUMPY_ORDER = tuple(f"{p}{name}" for p in ("", "spatial_")
+                     for name in ("trueness", "precision", "accuracy")) + ("lost", "outside_roi")
+"""The key order of the numpy path's dict."""
+
+
 def in_giant_component(sim: SwarmSim) -> np.ndarray:
     """Whether each robot is in its swarm's largest link component, ``(B, N)`` bool
     (ties go to the component with the smallest robot index)."""
     b, n = sim.n_swarms, sim.n_robots
+    if sim.backend == "numba":
+        links = sim.links
+        return _fast.giant_kernel(np.asarray(links.i, dtype=np.int64),
+                                  np.asarray(links.j, dtype=np.int64), b, n).reshape(b, n)
     labels = connected_component_labels(sim.links.i, sim.links.j, b * n)
     sizes = np.bincount(labels, minlength=b * n)[labels].reshape(b, n)
     labels = labels.reshape(b, n)
