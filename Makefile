@@ -11,7 +11,7 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	# torch first, pinned: the CPU build of 2.13.0 (a newer torch would be a multi-GB CUDA build)
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e ".[test,plots,training]"
+	$(BIN)/pip install --quiet -e ".[test,plots,training,scale]"
 	touch $(STAMP)
 
 ## run: the main job - one episode on the default scenario, a GIF, a picture and the metrics

@@ -44,6 +44,7 @@ from kilo_env.metrics import (
 
 __all__ = [
     "CONSENSUS_DELTA",
+    "ConsensusChunk",
     "EpisodeResult",
     "EpisodeSpec",
     "ExperimentRunner",
@@ -53,6 +54,7 @@ __all__ = [
     "fig3_plan",
     "final_network",
     "fig4_consensus",
+    "fig4_plan",
     "fig5_radial",
     "fig5_plan",
     "fig6_control",
@@ -60,6 +62,7 @@ __all__ = [
     "fig7_ramp",
     "fig7_plan",
     "radial_column",
+    "run_study_task",
     "sample_square",
 ]
 
@@ -158,29 +161,69 @@ def simulate(spec: EpisodeSpec) -> EpisodeResult:
 
 
 class ExperimentRunner:
-    """Seeds, caches and counts episodes; ``on_episode(n)`` is told after every ``n`` done."""
+    """Seeds, caches and counts episodes; ``on_episode(n)`` is told after every ``n`` done.
 
-    def __init__(self, seed: int = 0, on_episode: Callable[[int], None] | None = None):
+    :meth:`run` plays many tasks (:class:`EpisodeSpec` episodes and Fig. 4's
+    :class:`ConsensusChunk` s) at once on ``workers`` (:func:`baselines.sweep.run_tasks`:
+    local processes or Ray at ``address``; finished tasks kept in ``cache_dir`` for resume);
+    the ``fig*`` functions then find their results here. Results do not depend on the
+    workers: every task is seeded on its own.
+    """
+
+    def __init__(self, seed: int = 0, on_episode: Callable[[int], None] | None = None,
+                 workers: int | None = 1, backend: str = "process",
+                 address: str | None = None, cache_dir: Any = None):
         if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
             raise ValueError(f"seed must be an integer, got {seed!r}")
         self.seed = int(seed)
         self.on_episode = on_episode
-        self._cache: dict[EpisodeSpec, EpisodeResult] = {}
+        self.workers = workers
+        self.backend = backend
+        self.address = address
+        self.cache_dir = cache_dir
+        self._cache: dict[Any, Any] = {}
 
     def spec(self, figure: int, condition: int, run: int, **kwargs: Any) -> EpisodeSpec:
         paper = kwargs.pop("paper", {})
         return EpisodeSpec(seed=episode_seed(self.seed, _index(figure, condition, run)),
                            paper=tuple(sorted(paper.items())), **kwargs)
 
+    def run(self, tasks: Iterable[Any]) -> list[Any]:
+        """The results of ``tasks`` (episode specs and consensus chunks), running the ones
+        not done yet on the runner's workers."""
+        tasks = list(tasks)
+        todo = list(dict.fromkeys(t for t in tasks if t not in self._cache))
+        if todo:
+            from baselines.sweep import run_tasks
+
+            def done(task: Any, result: Any) -> None:
+                self._cache[task] = result
+                self.done(task_weight(task))
+
+            run_tasks(todo, workers=self.workers, backend=self.backend, address=self.address,
+                      cache_dir=self.cache_dir, on_done=done, fn=run_study_task)
+        return [self._cache[t] for t in tasks]
+
     def episode(self, spec: EpisodeSpec) -> EpisodeResult:
-        if spec not in self._cache:
-            self._cache[spec] = simulate(spec)
-            self.done(1)
-        return self._cache[spec]
+        return self.run([spec])[0]
 
     def done(self, n: int) -> None:
         if self.on_episode is not None and n:
             self.on_episode(n)
+
+
+def task_weight(task: Any) -> int:
+    """Progress units of a task: 1 per episode, the number of Monte Carlo runs per chunk."""
+    return task.hi - task.lo if isinstance(task, ConsensusChunk) else 1
+
+
+def run_study_task(task: Any) -> Any:
+    """Run one task of a figure study (in whatever process this runs)."""
+    if isinstance(task, EpisodeSpec):
+        return simulate(task)
+    if isinstance(task, ConsensusChunk):
+        return task.run()
+    raise ValueError(f"not a study task: {task!r}")
 
 
 def _rows(result: EpisodeResult, keys: Sequence[str] | None = None,
@@ -363,6 +406,48 @@ def _second_eigenvalues(adj: np.ndarray) -> np.ndarray:
     return np.sort(np.abs(eig), axis=1)[:, -2]
 
 
+@dataclass(frozen=True)
+class ConsensusChunk:
+    """Fig. 4: Monte Carlo runs ``lo..hi-1`` of swarm size ``n_robots`` at one range, as
+    swarms of one :class:`SwarmSim` (:func:`consensus_on_static_graphs`). Run ``k``'s
+    positions come from ``episode_seed(seed, 4_000_000 + n_robots * 1_000 + k)`` alone."""
+
+    seed: int
+    n_robots: int
+    range_ratio: float
+    lo: int
+    hi: int
+    max_steps: int
+    delta: float = CONSENSUS_DELTA
+
+    def positions(self) -> np.ndarray:
+        n = self.n_robots
+        return np.stack([
+            sample_square(np.random.default_rng(episode_seed(self.seed, _index(4, n, k))), n)
+            for k in range(self.lo, self.hi)])
+
+    def run(self) -> dict[str, np.ndarray]:
+        side = 2.0 * ROI_HALF_WIDTH_M
+        return consensus_on_static_graphs(self.positions(), self.range_ratio * side,
+                                          self.max_steps, delta=self.delta)
+
+
+def fig4_plan(runner: ExperimentRunner, sizes: Sequence[int], range_ratios: Sequence[float],
+              runs: int, max_steps: int, delta: float = CONSENSUS_DELTA
+              ) -> list[ConsensusChunk]:
+    """The chunks of Fig. 4: per size and range, the runs in chunks of at most
+    :data:`ROBOTS_PER_BATCH` robots (fixed, so the numbers do not depend on the workers)."""
+    if not range_ratios:
+        raise ValueError("range_ratios must not be empty")
+    plan = []
+    for n in sizes:
+        chunk = max(1, ROBOTS_PER_BATCH // n)
+        for ratio in range_ratios:
+            plan += [ConsensusChunk(runner.seed, n, float(ratio), lo, min(lo + chunk, runs),
+                                    max_steps, delta) for lo in range(0, runs, chunk)]
+    return plan
+
+
 def fig4_consensus(runner: ExperimentRunner, sizes: Sequence[int] = (25, 50, 100),
                    range_ratios: Sequence[float] = (), runs: int = 1000,
                    max_steps: int = 400, delta: float = CONSENSUS_DELTA
@@ -373,23 +458,17 @@ def fig4_consensus(runner: ExperimentRunner, sizes: Sequence[int] = (25, 50, 100
     and distance-to-final definitions), lambda2, fraction connected, censored runs.
 
     The range is ``range_ratio`` times the side of the square (the ROI, 0.9 m). Run ``k``
-    of size ``N`` has the same positions at every range (common random numbers)."""
-    if not range_ratios:
-        raise ValueError("range_ratios must not be empty")
+    of size ``N`` has the same positions at every range (common random numbers). The chunks
+    (:func:`fig4_plan`) run on the runner's workers."""
+    plan = fig4_plan(runner, sizes, range_ratios, runs, max_steps, delta)
+    results = dict(zip(plan, runner.run(plan), strict=True))
     side = 2.0 * ROI_HALF_WIDTH_M
     curves: list[dict[str, Any]] = []
     settings: list[dict[str, Any]] = []
     for n in sizes:
-        positions = np.stack([
-            sample_square(np.random.default_rng(episode_seed(runner.seed, _index(4, n, k))), n)
-            for k in range(runs)])
-        chunk = max(1, ROBOTS_PER_BATCH // n)
         for ratio in range_ratios:
-            parts = []
-            for lo in range(0, runs, chunk):
-                parts.append(consensus_on_static_graphs(positions[lo:lo + chunk], ratio * side,
-                                                        max_steps, delta=delta))
-                runner.done(len(positions[lo:lo + chunk]))
+            parts = [results[c] for c in plan
+                     if c.n_robots == n and c.range_ratio == float(ratio)]
             res = _merge_chunks(parts)
             ep = res["ep"]
             q25, q50, q75 = np.quantile(ep, [0.25, 0.5, 0.75], axis=1)

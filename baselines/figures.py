@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from baselines import experiments as ex
+from baselines.sweep import add_sweep_arguments, default_workers, sweep_options
 from kilo_env.atomic import atomic_write
 from kilo_env.fields import ROI_HALF_WIDTH_M, make_field
 
@@ -130,6 +131,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run seed; episode k of every condition is seeded from it "
                         "(default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_sweep_arguments(parser)
 
 
 def _check_args(args: argparse.Namespace) -> tuple[FigureConfig, tuple[int, ...], Path, int]:
@@ -163,15 +165,22 @@ def _check_args(args: argparse.Namespace) -> tuple[FigureConfig, tuple[int, ...]
 
 def run(args: argparse.Namespace) -> int:
     """Make the selected figures (``args`` from a parser set up by :func:`add_arguments`).
-    Returns 0; raises ValueError for bad arguments."""
+    Returns 0 (130 if interrupted while simulating); raises ValueError for bad arguments.
+
+    Every episode (and every chunk of Fig. 4's Monte Carlo runs) of the selected figures is
+    simulated first, on ``--workers`` (local processes, or Ray with ``--backend ray``); each
+    finished one is kept in ``OUT/.episodes`` until the figures are written, so a run that
+    was interrupted continues where it stopped. The data do not depend on the workers."""
     config, figures, out, seed = _check_args(args)
+    sweep = sweep_options(args, out)
     _require_matplotlib()
     out.mkdir(parents=True, exist_ok=True)
     from tqdm import tqdm
 
-    runner = ex.ExperimentRunner(seed)
-    total = _planned_episodes(runner, config, figures)
-    bar = tqdm(total=total, desc="figures", unit="episode", file=sys.stderr,
+    runner = ex.ExperimentRunner(seed, **sweep.kwargs())
+    tasks = _planned_tasks(runner, config, figures)
+    total = sum(ex.task_weight(t) for t in tasks)
+    bar = tqdm(total=total, desc="simulate", unit="episode", file=sys.stderr,
                disable=bool(getattr(args, "no_progress", False)), dynamic_ncols=True)
     runner.on_episode = bar.update
     summary: dict[str, Any] = {"preset": config.name, "seed": seed, "figures": list(figures),
@@ -179,6 +188,15 @@ def run(args: argparse.Namespace) -> int:
                                "key_numbers": {}}
     written: list[Path] = []
     t_start = time.perf_counter()
+    try:
+        runner.run(tasks)
+    except KeyboardInterrupt:
+        bar.close()
+        where = (f"; the finished ones are kept in {sweep.cache_dir}, run the same command "
+                 "again to continue" if sweep.cache_dir is not None else "")
+        print(f"kilo-env figures: interrupted{where}", file=sys.stderr)
+        return 130
+    summary["wall_time_s"]["simulate"] = round(time.perf_counter() - t_start, 2)
     makers = {3: _figure3, 4: _figure4, 5: _figure5, 6: _figure6, 7: _figure7}
     for number in figures:
         bar.set_description(f"figure {number}")
@@ -192,15 +210,19 @@ def run(args: argparse.Namespace) -> int:
     summary["wall_time_s"]["total"] = round(wall, 2)
     summary["cpu_count"] = os.cpu_count()
     summary["backend"] = _backend()
+    summary["workers"] = {"backend": sweep.backend, "workers": sweep.workers or (
+        default_workers() if sweep.backend == "process" else "cluster")}
     summary_path = out / "summary.json"
     with atomic_write(summary_path) as fh:
         json.dump(_jsonable(summary), fh, indent=2)
         fh.write("\n")
     written.append(summary_path)
+    sweep.cleanup()
     times = ", ".join(f"fig {k[3:]} {v:.0f} s" for k, v in summary["wall_time_s"].items()
-                      if k != "total")
+                      if k.startswith("fig"))
     print(f"figures {','.join(map(str, figures))} ({config.name} preset, seed {seed}) in "
-          f"{wall:.1f} s wall time ({times})")
+          f"{wall:.1f} s wall time (simulation {summary['wall_time_s']['simulate']:.0f} s on "
+          f"{summary['workers']['workers']} {sweep.backend} worker(s); figures: {times})")
     for path in written:
         print(f"wrote {path}")
     return 0
@@ -217,24 +239,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     return 2  # pragma: no cover
 
 
-def _planned_episodes(runner: ex.ExperimentRunner, c: FigureConfig,
-                      figures: Sequence[int]) -> int:
-    plans = []
+def _planned_tasks(runner: ex.ExperimentRunner, c: FigureConfig,
+                   figures: Sequence[int]) -> list[Any]:
+    """Every distinct task of the selected figures, the costliest first (so that the pool's
+    last tasks are short ones; the order never changes a result)."""
+    specs: list[ex.EpisodeSpec] = []
     if 3 in figures:
-        plans.append(ex.fig3_plan(runner, c.fig3_sizes, c.fig3_runs, c.fig3_steps))
+        specs += [s for _, s in ex.fig3_plan(runner, c.fig3_sizes, c.fig3_runs, c.fig3_steps)]
     if 5 in figures:
-        plans.append(ex.fig5_plan(runner, c.fig5_runs, c.episode_steps,
-                                  record_every=c.record_every))
+        specs += [s for _, s in ex.fig5_plan(runner, c.fig5_runs, c.episode_steps,
+                                             record_every=c.record_every)]
     if 6 in figures:
-        plans.append(ex.fig6_plan(runner, c.fig6_t_sw, c.fig6_runs, c.episode_steps,
-                                  min(c.fig6_runs, c.fig5_runs), record_every=c.record_every))
+        specs += [s for _, s in ex.fig6_plan(runner, c.fig6_t_sw, c.fig6_runs,
+                                             c.episode_steps, min(c.fig6_runs, c.fig5_runs),
+                                             record_every=c.record_every)]
     if 7 in figures:
-        plans.append(ex.fig7_plan(runner, c.fig7_runs, c.episode_steps,
-                                  record_every=c.record_every))
-    total = ex.count_episodes(plans)
+        specs += [s for _, s in ex.fig7_plan(runner, c.fig7_runs, c.episode_steps,
+                                             record_every=c.record_every)]
+    tasks: list[Any] = list(dict.fromkeys(specs))
     if 4 in figures:
-        total += c.fig4_runs * len(c.fig4_sizes) * len(c.fig4_ratios)
-    return total
+        tasks += ex.fig4_plan(runner, c.fig4_sizes, c.fig4_ratios, c.fig4_runs,
+                              c.fig4_max_steps)
+    return sorted(tasks, key=_cost, reverse=True)
+
+
+def _cost(task: Any) -> float:
+    """Rough relative run time of a task (robot-steps; Fig. 4's vectorised static swarms
+    cost about a tenth of an episode's robot-step)."""
+    if isinstance(task, ex.ConsensusChunk):
+        return 0.1 * task.n_robots * (task.hi - task.lo) * task.max_steps
+    return float(task.n_robots * task.steps)
 
 
 def _backend() -> str:

@@ -1,7 +1,9 @@
 """Evaluation harness: any policy, R seeded episodes, metrics time series and a summary.
 
 Episode ``k`` of a run with seed ``s`` is seeded from ``(s, k)`` alone (env and policy), so an
-episode's result does not depend on which other episodes run with it, or in what order.
+episode's result does not depend on which other episodes run with it, or in what order -- nor
+on where it runs: a policy given by name runs its episodes on a pool of workers (local
+processes or Ray, :mod:`baselines.sweep`) with the same results bit for bit.
 """
 
 from __future__ import annotations
@@ -63,23 +65,54 @@ def summarise(finals: list[dict[str, float]]) -> dict[str, dict[str, float]]:
 
 
 def evaluate(
-    make_policy: Callable[[Any], Policy],
-    policy_name: str,
-    env_kwargs: dict[str, Any],
+    policy: str | Callable[[Any], Policy],
+    policy_name: str | None = None,
+    env_kwargs: dict[str, Any] | None = None,
     episodes: int = 8,
     seed: int = 0,
     record_every: int = 1,
     progress: bool = True,
+    *,
+    policy_kwargs: dict[str, Any] | None = None,
+    workers: int | None = 1,
+    backend: str = "process",
+    address: str | None = None,
+    cache_dir: str | os.PathLike | None = None,
 ) -> Evaluation:
-    """Run ``episodes`` seeded episodes of ``make_policy(env)`` on ``parallel_env(**env_kwargs)``.
+    """Run ``episodes`` seeded episodes of a policy on ``parallel_env(**env_kwargs)``.
 
-    ``record_every``: keep every this many steps of the metrics time series (the last step of
-    an episode is always kept).
+    ``policy``: a policy spec -- a :func:`baselines.make_policy` name (``"paper"``, ...,
+    ``"ppo:PATH"``, ``"rllib:PATH"``) with ``policy_kwargs`` -- whose episodes can run on a
+    pool of workers; or a factory ``env -> Policy``, run in this process (``workers=1``, no
+    cache). Both give the same results for the same policy: episode ``k`` is seeded from
+    ``(seed, k)`` alone.
+
+    ``policy_name``: the name in the summary (default: the spec). ``record_every``: keep every
+    this many steps of the metrics time series (the last step of an episode is always kept).
+    ``workers`` / ``backend`` / ``address``: see :func:`baselines.sweep.run_tasks`
+    (``workers=None``: all local cores). ``cache_dir``: finished episodes are kept there and
+    not run again (resume).
     """
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
     if not isinstance(record_every, int) or record_every < 1:
         raise ValueError(f"record_every must be an integer >= 1, got {record_every!r}")
+    env_kwargs = dict(env_kwargs or {})
+    if isinstance(policy, str):
+        return _evaluate_spec(policy, policy_name or policy, env_kwargs, episodes, seed,
+                              record_every, progress, dict(policy_kwargs or {}), workers,
+                              backend, address, cache_dir)
+    if not callable(policy):
+        raise ValueError(f"policy must be a policy name or a factory env -> Policy, got "
+                         f"{policy!r}")
+    if policy_name is None:
+        raise ValueError("policy_name is required with a policy factory")
+    if policy_kwargs:
+        raise ValueError("policy_kwargs go with a policy name, not a factory")
+    if workers != 1 or backend != "process" or address is not None or cache_dir is not None:
+        raise ValueError("a policy factory runs in this process only (workers=1, no cache); "
+                         "pass a policy name (and policy_kwargs) to use workers")
+    make_policy = policy
     env = kilo_env.parallel_env(**env_kwargs)
     policy = make_policy(env)
     result = Evaluation(policy_name, _jsonable(env_kwargs), episodes, seed)
@@ -98,6 +131,38 @@ def evaluate(
         result.timeseries.extend(rows)
     bar.close()
     env.close()
+    return result
+
+
+def _evaluate_spec(policy: str, name: str, env_kwargs: dict[str, Any], episodes: int,
+                   seed: int, record_every: int, progress: bool, policy_kwargs: dict[str, Any],
+                   workers: int | None, backend: str, address: str | None,
+                   cache_dir: str | os.PathLike | None) -> Evaluation:
+    from baselines import make_policy
+    from baselines.sweep import EpisodeTask, policy_fingerprint, run_tasks
+
+    # bad env keywords, policy names or keywords fail here, not in a worker
+    env = kilo_env.parallel_env(**env_kwargs)
+    if ":" in policy:
+        kind, path = policy.split(":", 1)
+        if kind not in ("ppo", "rllib"):
+            raise ValueError(f"unknown policy {policy!r}")
+        if not path or not Path(path).exists():
+            raise ValueError(f"policy {policy!r}: {path!r} does not exist")
+    else:
+        make_policy(policy, env=env, **policy_kwargs)
+    env.close()
+    fingerprint = policy_fingerprint(policy)
+    tasks = [EpisodeTask(policy, env_kwargs, int(seed), k, policy_kwargs, record_every,
+                         fingerprint) for k in range(episodes)]
+    bar = _progress(episodes, name, progress, unit="episode")
+    outcomes = run_tasks(tasks, workers=workers, backend=backend, address=address,
+                         cache_dir=cache_dir, on_done=lambda task, out: bar.update(1))
+    bar.close()
+    result = Evaluation(name, _jsonable(env_kwargs), episodes, seed)
+    for outcome in outcomes:
+        result.finals.append(outcome.final)
+        result.timeseries.extend(outcome.rows)
     return result
 
 
@@ -129,10 +194,10 @@ def _jsonable(config: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def _progress(total: int, desc: str, enabled: bool):
+def _progress(total: int, desc: str, enabled: bool, unit: str = "step"):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="step", disable=not enabled, leave=False)
+    return tqdm(total=total, desc=desc, unit=unit, disable=not enabled, leave=False)
 
 
 __all__ = ["Evaluation", "episode_seed", "evaluate", "summarise", "write_results"]

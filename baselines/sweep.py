@@ -1,25 +1,58 @@
-"""Run many seeded episodes on a pool of workers: in-process, local processes, or Ray.
+"""Run many seeded tasks (episodes, Monte Carlo chunks) on a pool of workers: in this process,
+local processes, or a Ray cluster.
 
 Every episode is an :class:`EpisodeTask` (policy spec, env keywords, run seed, episode index)
 and is seeded from ``(seed, index)`` alone, so its result is the same bit for bit whatever
-the backend, the worker count or the order episodes finish in. With ``cache_dir`` every
-finished episode is written there atomically, and a sweep restarted after an interruption
-only runs the episodes that are missing.
+the backend, the worker count or the order in which episodes finish. :func:`run_tasks` also
+runs other frozen-dataclass tasks through any picklable module-level function (the figures'
+episodes and Fig. 4's chunks of swarms, :mod:`baselines.experiments`).
+
+Resume: with ``cache_dir`` every finished task is written there atomically as one JSON file
+(named by a hash of the task and of the function that runs it), and a sweep restarted after
+an interruption only runs the tasks that are missing. JSON keeps floats exactly (``repr``
+round-trips), and numpy arrays, numpy scalars, tuples and dataclasses are tagged with their
+types, so a result read back from the cache equals the one computed.
+
+Command lines add the options with :func:`add_sweep_arguments` and read them back with
+:func:`sweep_options` (see docs/SCALING.md).
 """
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import hashlib
+import importlib
 import json
+import math
 import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+__all__ = [
+    "BACKENDS",
+    "CACHE_DIR_NAME",
+    "EpisodeOutcome",
+    "EpisodeTask",
+    "SweepOptions",
+    "add_sweep_arguments",
+    "clear_cache",
+    "decode",
+    "default_workers",
+    "encode",
+    "policy_fingerprint",
+    "run_task",
+    "run_tasks",
+    "sweep_options",
+]
+
 BACKENDS = ("process", "ray")
+CACHE_DIR_NAME = ".episodes"
+"""Default cache folder inside a command's ``--out`` folder."""
 
 
 @dataclass(frozen=True)
@@ -27,16 +60,20 @@ class EpisodeTask:
     """One seeded episode of a named policy on an env configuration (all JSON-able)."""
 
     policy: str
+    """A :func:`baselines.make_policy` name: ``paper``, ..., ``ppo:PATH``, ``rllib:PATH``."""
     env_kwargs: dict[str, Any]
     seed: int
+    """The run seed; the episode is seeded with ``episode_seed(seed, index)``."""
     index: int
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     record_every: int = 1
+    policy_fingerprint: str = ""
+    """Sizes and times of a trained model's files (:func:`policy_fingerprint`), so that a
+    cached episode of an older model is never reused."""
 
     def key(self) -> str:
         """A stable name for the task's cached result."""
-        text = json.dumps(asdict(self), sort_keys=True, default=str)
-        return hashlib.sha256(text.encode()).hexdigest()[:24]
+        return _task_key(self, run_task)
 
 
 @dataclass
@@ -47,15 +84,32 @@ class EpisodeOutcome:
     rows: list[dict[str, float]]
 
 
+_POLICY_CACHE: dict[str, Any] = {}
+"""Trained models loaded in this process (keyed by spec + fingerprint; at most 2 kept)."""
+
+
+def _policy_for(task: EpisodeTask, env: Any) -> Any:
+    from baselines import make_policy
+
+    if ":" not in task.policy:  # scripted policies are cheap: a fresh one every episode
+        return make_policy(task.policy, env=env, **task.policy_kwargs)
+    key = json.dumps([task.policy, task.policy_kwargs, task.policy_fingerprint,
+                      task.env_kwargs], sort_keys=True, default=str)
+    if key not in _POLICY_CACHE:
+        while len(_POLICY_CACHE) >= 2:
+            _POLICY_CACHE.pop(next(iter(_POLICY_CACHE)))
+        _POLICY_CACHE[key] = make_policy(task.policy, env=env, **task.policy_kwargs)
+    return _POLICY_CACHE[key]
+
+
 def run_task(task: EpisodeTask) -> EpisodeOutcome:
     """Play one episode (in whatever process this runs)."""
     import kilo_env
-    from baselines import make_policy
     from baselines.harness import episode_seed
     from baselines.policy import run_episode
 
     env = kilo_env.parallel_env(**task.env_kwargs)
-    policy = make_policy(task.policy, env=env, **task.policy_kwargs)
+    policy = _policy_for(task, env)
     rows: list[dict[str, float]] = []
 
     def record(env_: Any, t: int) -> None:
@@ -67,37 +121,69 @@ def run_task(task: EpisodeTask) -> EpisodeOutcome:
     return EpisodeOutcome(final, rows)
 
 
+def policy_fingerprint(spec: str) -> str:
+    """For ``ppo:PATH`` / ``rllib:PATH``: a hash of the names, sizes and modification times of
+    the files at PATH (a folder: every file below it, hidden ones left out); ``""`` for
+    scripted policies or a missing path."""
+    if ":" not in spec:
+        return ""
+    path = Path(spec.split(":", 1)[1])
+    if not path.exists():
+        return ""
+    files = [path] if path.is_file() else sorted(
+        p for p in path.rglob("*")
+        if p.is_file() and not any(part.startswith(".") for part in p.relative_to(path).parts))
+    digest = hashlib.sha256()
+    for p in files:
+        st = p.stat()
+        digest.update(f"{p.relative_to(path) if p != path else p.name}:{st.st_size}:"
+                      f"{st.st_mtime_ns};".encode())
+    return digest.hexdigest()[:16]
+
+
 def default_workers() -> int:
-    """All local cores."""
-    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity")
-               else (os.cpu_count() or 1))
+    """All local cores (the ones this process may run on)."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+# ----------------------------------------------------------------------------- running
 
 
 def run_tasks(
-    tasks: Sequence[EpisodeTask],
+    tasks: Sequence[Any],
     workers: int | None = None,
     backend: str = "process",
     address: str | None = None,
     cache_dir: str | os.PathLike | None = None,
-    on_done: Callable[[EpisodeTask, EpisodeOutcome], None] | None = None,
-) -> list[EpisodeOutcome]:
-    """Outcomes of ``tasks``, in task order.
+    on_done: Callable[[Any, Any], None] | None = None,
+    fn: Callable[[Any], Any] = run_task,
+) -> list[Any]:
+    """``fn(task)`` for every task, in task order.
 
     Args:
-        workers: parallel workers (default all local cores; 1 runs in this process).
-        backend: ``"process"`` (local processes) or ``"ray"`` (``ray.init(address=address)``;
-            a running local Ray is reused).
-        cache_dir: where finished episodes are kept, so an interrupted sweep resumes.
-        on_done: called in this process as each episode finishes (progress bars).
+        tasks: frozen dataclasses (JSON-able fields), e.g. :class:`EpisodeTask`.
+        workers: parallel workers. Process backend: default all local cores, 1 runs in this
+            process. Ray backend: at most this many tasks at once (default: as many as the
+            cluster's CPUs take).
+        backend: ``"process"`` (local processes, spawned) or ``"ray"``
+            (``ray.init(address=address)``; a Ray already initialised in this process is
+            reused; without an address a local Ray with ``workers`` CPUs is started).
+        cache_dir: where finished tasks are kept, so an interrupted sweep resumes.
+        on_done: called in this process with ``(task, result)`` as each task finishes, cached
+            ones first (progress bars).
+        fn: a module-level (picklable) function that runs one task.
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    if workers is not None and (not isinstance(workers, int) or workers < 1):
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
     if address is not None and backend != "ray":
         raise ValueError("address is only used with backend='ray'")
-    cache = _Cache(cache_dir)
-    results: dict[int, EpisodeOutcome] = {}
+    cache = _Cache(cache_dir, fn)
+    results: dict[int, Any] = {}
     todo = []
     for k, task in enumerate(tasks):
         hit = cache.load(task)
@@ -108,69 +194,293 @@ def run_tasks(
             if on_done is not None:
                 on_done(task, hit)
 
-    def finish(k: int, outcome: EpisodeOutcome) -> None:
+    def finish(k: int, outcome: Any) -> None:
         results[k] = outcome
         cache.store(tasks[k], outcome)
         if on_done is not None:
             on_done(tasks[k], outcome)
 
-    n_workers = default_workers() if workers is None else workers
     if not todo:
         pass
     elif backend == "ray":
-        _run_ray(tasks, todo, n_workers, address, finish)
-    elif n_workers == 1 or len(todo) == 1:
-        for k in todo:
-            finish(k, run_task(tasks[k]))
+        _run_ray(fn, tasks, todo, workers, address, finish)
     else:
-        with ProcessPoolExecutor(max_workers=min(n_workers, len(todo)),
-                                 mp_context=get_context("spawn")) as pool:
-            pending = {pool.submit(run_task, tasks[k]): k for k in todo}
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    finish(pending.pop(fut), fut.result())
+        n_workers = min(default_workers() if workers is None else workers, len(todo))
+        if n_workers == 1:
+            for k in todo:
+                finish(k, fn(tasks[k]))
+        else:
+            _run_processes(fn, tasks, todo, n_workers, finish)
     return [results[k] for k in range(len(tasks))]
 
 
-def _run_ray(tasks, todo, n_workers, address, finish) -> None:
+def _sim_backend() -> str:
+    from kilo_env import _fast
+
+    return _fast.get_backend()
+
+
+def _call(fn: Callable[[Any], Any], task: Any, sim_backend: str) -> Any:
+    """Run ``fn(task)`` in a worker with this process's simulation backend (numba/numpy)."""
+    from kilo_env import _fast
+
+    with _fast.use_backend(sim_backend):
+        return fn(task)
+
+
+def _run_processes(fn, tasks, todo, n_workers, finish) -> None:
+    backend = _sim_backend()
+    pool = ProcessPoolExecutor(max_workers=n_workers, mp_context=get_context("spawn"))
+    try:
+        pending = {pool.submit(_call, fn, tasks[k], backend): k for k in todo}
+        while pending:
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                finish(pending.pop(fut), fut.result())
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _run_ray(fn, tasks, todo, workers, address, finish) -> None:
     try:
         import ray
     except ImportError:
         raise ValueError("backend='ray' needs Ray: pip install -e '.[scale]'") from None
     if not ray.is_initialized():
-        ray.init(address=address, **({} if address else {"num_cpus": n_workers}),
-                 log_to_driver=False)
-    remote = ray.remote(run_task)
-    pending = {remote.remote(tasks[k]): k for k in todo}
-    while pending:
-        done, _ = ray.wait(list(pending), num_returns=1)
-        for ref in done:
-            finish(pending.pop(ref), ray.get(ref))
+        options: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False}
+        if address is None:
+            options["num_cpus"] = workers or default_workers()
+        ray.init(address=address, **options)
+    window = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
+    remote = ray.remote(num_cpus=1, max_retries=2)(_call)
+    backend = _sim_backend()
+    queue = list(todo)
+    pending: dict[Any, int] = {}
+    try:
+        while queue or pending:
+            while queue and len(pending) < window:
+                k = queue.pop(0)
+                pending[remote.remote(fn, tasks[k], backend)] = k
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                finish(pending.pop(ref), ray.get(ref))
+    finally:
+        for ref in pending:  # interrupted: stop what is still running
+            try:
+                ray.cancel(ref, force=True)
+            except Exception:  # noqa: BLE001 - already finished or gone
+                pass
+
+
+# ----------------------------------------------------------------------------- the cache
+
+
+def _task_key(task: Any, fn: Callable[[Any], Any]) -> str:
+    text = json.dumps({"fn": f"{fn.__module__}.{fn.__qualname__}", "task": encode(task)},
+                      sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:24]
+
+
+def _task_name(task: Any) -> str:
+    index = getattr(task, "index", None)
+    kind = type(task).__name__.lower()
+    return f"episode-{index:05d}" if isinstance(index, int) else kind
 
 
 class _Cache:
-    """Finished episodes as JSON files under ``root`` (no-op without a root)."""
+    """Finished tasks as JSON files under ``root`` (no-op without a root)."""
 
-    def __init__(self, root: str | os.PathLike | None):
+    def __init__(self, root: str | os.PathLike | None, fn: Callable[[Any], Any]):
         self.root = None if root is None else Path(root)
+        self.fn = fn
 
-    def _path(self, task: EpisodeTask) -> Path:
-        return self.root / f"episode-{task.index:05d}-{task.key()}.json"
+    def _path(self, task: Any) -> Path:
+        return self.root / f"{_task_name(task)}-{_task_key(task, self.fn)}.json"
 
-    def load(self, task: EpisodeTask) -> EpisodeOutcome | None:
+    def load(self, task: Any) -> Any | None:
         if self.root is None:
             return None
         path = self._path(task)
-        if not path.exists():
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):  # missing, or unreadable: run the task again
             return None
-        data = json.loads(path.read_text())
-        return EpisodeOutcome(data["final"], data["rows"])
+        if data.get("task") != json.loads(json.dumps(encode(task))):
+            return None  # a hash collision or a stale file: never trust it
+        return decode(data["result"])
 
-    def store(self, task: EpisodeTask, outcome: EpisodeOutcome) -> None:
+    def store(self, task: Any, result: Any) -> None:
         if self.root is None:
             return
         from kilo_env.atomic import atomic_write
 
+        self.root.mkdir(parents=True, exist_ok=True)
         with atomic_write(self._path(task)) as fh:
-            json.dump({"task": asdict(task), "final": outcome.final, "rows": outcome.rows}, fh)
+            json.dump({"task": encode(task), "result": encode(result)}, fh)
+
+
+def clear_cache(root: str | os.PathLike) -> int:
+    """Remove the cached task files in ``root`` (and ``root`` if then empty); returns how
+    many files were removed. Other files are left alone."""
+    root = Path(root)
+    if not root.is_dir():
+        return 0
+    removed = 0
+    for path in root.glob("*.json"):
+        path.unlink(missing_ok=True)
+        removed += 1
+    try:
+        root.rmdir()
+    except OSError:
+        pass
+    return removed
+
+
+def encode(value: Any) -> Any:
+    """``value`` as JSON-able data that :func:`decode` turns back into an equal value
+    (dicts with string keys, lists, tuples, numpy arrays and scalars, dataclasses)."""
+    import numpy as np
+
+    if value is None or isinstance(value, bool | str):
+        return value
+    if isinstance(value, np.generic):
+        return {"__np__": value.dtype.str, "v": encode(value.item())}
+    if isinstance(value, int):
+        return value
+    if isinstance(value, float):
+        return value if math.isfinite(value) else {"__float__": repr(value)}
+    if isinstance(value, np.ndarray):
+        if value.dtype.kind not in "biuf":
+            raise TypeError(f"cannot cache arrays of dtype {value.dtype}")
+        return {"__ndarray__": value.dtype.str, "shape": list(value.shape),
+                "data": [encode(x) for x in value.ravel().tolist()]}
+    if isinstance(value, tuple):
+        return {"__tuple__": [encode(v) for v in value]}
+    if isinstance(value, list):
+        return [encode(v) for v in value]
+    if isinstance(value, dict):
+        if not all(isinstance(k, str) for k in value):
+            raise TypeError("cannot cache dicts with non-string keys")
+        if any(k.startswith("__") for k in value):
+            raise TypeError("cannot cache dicts with keys starting with '__'")
+        return {k: encode(v) for k, v in value.items()}
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        cls = type(value)
+        return {"__dataclass__": f"{cls.__module__}:{cls.__qualname__}",
+                "fields": {f.name: encode(getattr(value, f.name))
+                           for f in dataclasses.fields(value)}}
+    raise TypeError(f"cannot cache a {type(value).__name__}")
+
+
+def decode(data: Any) -> Any:
+    """The inverse of :func:`encode`."""
+    import numpy as np
+
+    if isinstance(data, list):
+        return [decode(v) for v in data]
+    if not isinstance(data, dict):
+        return data
+    if "__np__" in data:
+        return np.dtype(data["__np__"]).type(decode(data["v"]))
+    if "__float__" in data:
+        return float(data["__float__"])
+    if "__ndarray__" in data:
+        flat = [decode(x) for x in data["data"]]
+        return np.array(flat, dtype=np.dtype(data["__ndarray__"])).reshape(data["shape"])
+    if "__tuple__" in data:
+        return tuple(decode(v) for v in data["__tuple__"])
+    if "__dataclass__" in data:
+        module, name = data["__dataclass__"].split(":")
+        cls: Any = importlib.import_module(module)
+        for part in name.split("."):
+            cls = getattr(cls, part)
+        return cls(**{k: decode(v) for k, v in data["fields"].items()})
+    return {k: decode(v) for k, v in data.items()}
+
+
+# ----------------------------------------------------------------------------- command lines
+
+
+def _workers_arg(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
+
+
+def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """``--workers``, ``--backend``, ``--address``, ``--cache-dir``, ``--keep-episodes`` and
+    ``--fresh`` (read back with :func:`sweep_options`)."""
+    group = parser.add_argument_group(
+        "workers", "Episodes run in parallel; results are identical for any backend and "
+        "worker count. Finished episodes are cached (OUT/.episodes), so an interrupted run "
+        "continues where it stopped when started again with the same --out.")
+    group.add_argument("--workers", type=_workers_arg, default=None, metavar="N",
+                       help="parallel workers (default: all local cores for --backend "
+                       "process; all the cluster's CPUs for --backend ray); 1 runs in this "
+                       "process")
+    group.add_argument("--backend", choices=BACKENDS, default="process",
+                       help="process: local processes (default); ray: a Ray cluster "
+                       "(pip install -e '.[scale]')")
+    group.add_argument("--address", default=None, metavar="ADDR",
+                       help="Ray cluster address for --backend ray, e.g. auto or "
+                       "HEAD_IP:6379 (default: start a local Ray)")
+    group.add_argument("--cache-dir", type=Path, default=None, metavar="DIR",
+                       help=f"where finished episodes are kept (default OUT/{CACHE_DIR_NAME}, "
+                       "removed after a successful run; a given folder is kept)")
+    group.add_argument("--keep-episodes", action="store_true",
+                       help="keep the episode cache after a successful run")
+    group.add_argument("--fresh", action="store_true",
+                       help="ignore and delete cached episodes of an earlier run first")
+    return parser
+
+
+@dataclass
+class SweepOptions:
+    """The worker / resume options of one command (see :func:`sweep_options`)."""
+
+    workers: int | None = None
+    backend: str = "process"
+    address: str | None = None
+    cache_dir: Path | None = None
+    keep: bool = False
+    """Keep ``cache_dir`` after :meth:`cleanup`."""
+
+    def kwargs(self) -> dict[str, Any]:
+        """Keywords for :func:`baselines.harness.evaluate` and :func:`run_tasks`."""
+        return {"workers": self.workers, "backend": self.backend, "address": self.address,
+                "cache_dir": self.cache_dir}
+
+    def cleanup(self) -> None:
+        """After a successful run: remove the episode cache unless it is to be kept."""
+        if self.cache_dir is not None and not self.keep:
+            clear_cache(self.cache_dir)
+
+
+def sweep_options(args: argparse.Namespace, out_dir: str | os.PathLike | None
+                  ) -> SweepOptions:
+    """The :class:`SweepOptions` of ``args`` (parsed with :func:`add_sweep_arguments`;
+    missing attributes take their defaults). The cache defaults to ``out_dir/.episodes``
+    (removed by :meth:`SweepOptions.cleanup`); ``--fresh`` empties it now. Raises ValueError
+    for inconsistent options."""
+    workers = getattr(args, "workers", None)
+    backend = getattr(args, "backend", "process") or "process"
+    address = getattr(args, "address", None)
+    if backend not in BACKENDS:
+        raise ValueError(f"--backend must be one of {BACKENDS}, got {backend!r}")
+    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
+                                or workers < 1):
+        raise ValueError(f"--workers must be an integer >= 1, got {workers!r}")
+    if address is not None and backend != "ray":
+        raise ValueError("--address needs --backend ray")
+    cache = getattr(args, "cache_dir", None)
+    keep = bool(getattr(args, "keep_episodes", False)) or cache is not None
+    if cache is None and out_dir is not None:
+        cache = Path(out_dir) / CACHE_DIR_NAME
+    if cache is not None and getattr(args, "fresh", False):
+        clear_cache(cache)
+    return SweepOptions(workers, backend, address, None if cache is None else Path(cache),
+                        keep)

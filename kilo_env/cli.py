@@ -75,6 +75,9 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     ev.add_argument("--out", type=Path, default=Path("out/evaluate"),
                     help="output folder (default out/evaluate)")
+    from baselines.sweep import add_sweep_arguments
+
+    add_sweep_arguments(ev)
     from baselines import figures
 
     fig = sub.add_parser(
@@ -92,8 +95,11 @@ def build_parser() -> argparse.ArgumentParser:
         "bench", help="measure speed against the targets and the peers (mpe2, VMAS)"))
 
     from training.cli import add_compare_arguments, add_train_arguments
+    from training.rllib_backend import add_rllib_arguments
 
-    add_train_arguments(sub.add_parser("train", help="train one shared PPO policy for all robots"))
+    train = sub.add_parser("train", help="train one shared PPO policy for all robots")
+    add_train_arguments(train)
+    add_rllib_arguments(train)
     add_compare_arguments(sub.add_parser(
         "compare", help="paper, controls, random and PPO on the same episodes, one table"))
     return parser
@@ -146,6 +152,10 @@ def _dispatch(args: argparse.Namespace) -> int:
         from kilo_env import bench
 
         return bench.run(args)
+    if args.command == "train" and args.backend == "rllib":
+        from training.rllib_backend import run_rllib_train
+
+        return run_rllib_train(args)
     if args.command in ("train", "compare"):
         from training import cli as training_cli
 
@@ -211,9 +221,14 @@ def evaluate_policy(args: argparse.Namespace) -> int:
     env_kwargs = {"n_robots": args.robots, "field": args.field, "max_cycles": args.max_cycles}
     name = f"individual(t_sw={args.t_sw})" if args.policy == "individual" else args.policy
     t0 = time.perf_counter()
-    result = evaluate(lambda env: _make_policy(args, env), name, env_kwargs,
-                      episodes=args.episodes, seed=args.seed)
+    from baselines.sweep import sweep_options
+
+    sweep = sweep_options(args, args.out)
+    policy_kwargs = {"t_sw": args.t_sw} if args.policy == "individual" else {}
+    result = evaluate(args.policy, name, env_kwargs, episodes=args.episodes, seed=args.seed,
+                      policy_kwargs=policy_kwargs, **sweep.kwargs())
     summary_path, csv_path = write_results(result, args.out)
+    sweep.cleanup()
     final = result.summary()["final"]
     print(f"{name}: {args.episodes} episodes of {args.robots} robots on the {args.field} field, "
           f"{args.max_cycles} steps each, in {time.perf_counter() - t0:.1f} s")

@@ -96,7 +96,9 @@ def test_files_are_written_atomically(tmp_path, monkeypatch):
     with pytest.raises(RuntimeError, match="disk full"):
         _run(["--smoke", "--figures", "3", "--out", str(tmp_path), "--no-progress"])
     assert png.read_bytes() == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+    # the finished episodes stay cached (for a resumed run), nothing else is left behind
+    assert (tmp_path / ".episodes").is_dir()
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name != ".episodes") == sorted(
         FILES[3] + ["summary.json"])
 
 
