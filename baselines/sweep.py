@@ -33,6 +33,8 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
+from kilo_env.cli import positive_int
+
 __all__ = [
     "BACKENDS",
     "CACHE_DIR_NAME",
@@ -401,16 +403,6 @@ def decode(data: Any) -> Any:
 # ----------------------------------------------------------------------------- command lines
 
 
-def _workers_arg(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
-
-
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """``--workers``, ``--backend``, ``--address``, ``--cache-dir``, ``--keep-episodes`` and
     ``--fresh`` (read back with :func:`sweep_options`)."""
@@ -418,7 +410,7 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
         "workers", "Episodes run in parallel; results are identical for any backend and "
         "worker count. Finished episodes are cached (OUT/.episodes), so an interrupted run "
         "continues where it stopped when started again with the same --out.")
-    group.add_argument("--workers", type=_workers_arg, default=None, metavar="N",
+    group.add_argument("--workers", type=positive_int, default=None, metavar="N",
                        help="parallel workers (default: all local cores for --backend "
                        "process; all the cluster's CPUs for --backend ray); 1 runs in this "
                        "process")

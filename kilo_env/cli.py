@@ -17,7 +17,8 @@ from kilo_env.fields import FIELD_NAMES
 POLICIES = ("paper", "individual", "diffusion", "random")
 
 
-def _positive_int(text: str) -> int:
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
     try:
         value = int(text)
     except ValueError:
@@ -51,7 +52,7 @@ def build_parser() -> argparse.ArgumentParser:
         "with ffmpeg (pip install imageio-ffmpeg), .png writes the last frame.",
     )
     _add_episode_arguments(render)
-    render.add_argument("--fps", type=_positive_int, default=10,
+    render.add_argument("--fps", type=positive_int, default=10,
                         help="frames per second of the video (default 10)")
     render.add_argument("--out", type=Path, default=Path("episode.gif"),
                         help="video file (default episode.gif)")
@@ -65,12 +66,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--policy", default="paper", type=_policy_name,
                     help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
-    ev.add_argument("--t-sw", type=_positive_int, default=80,
+    ev.add_argument("--t-sw", type=positive_int, default=80,
                     help="exploration samples of the individual control (default 80)")
     ev.add_argument("--field", default="radial", choices=FIELD_NAMES, help="default radial")
-    ev.add_argument("--robots", type=_positive_int, default=40, help="swarm size (default 40)")
-    ev.add_argument("--episodes", type=_positive_int, default=8, help="default 8")
-    ev.add_argument("--max-cycles", type=_positive_int, default=1000,
+    ev.add_argument("--robots", type=positive_int, default=40, help="swarm size (default 40)")
+    ev.add_argument("--episodes", type=positive_int, default=8, help="default 8")
+    ev.add_argument("--max-cycles", type=positive_int, default=1000,
                     help="control steps (1 s each) per episode (default 1000)")
     ev.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     ev.add_argument("--out", type=Path, default=Path("out/evaluate"),
@@ -108,15 +109,15 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_episode_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default="paper", type=_policy_name,
                    help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
-    p.add_argument("--t-sw", type=_positive_int, default=80,
+    p.add_argument("--t-sw", type=positive_int, default=80,
                    help="exploration samples of the individual control (default 80)")
-    p.add_argument("--robots", type=_positive_int, default=40, help="swarm size N (default 40)")
+    p.add_argument("--robots", type=positive_int, default=40, help="swarm size N (default 40)")
     p.add_argument("--field", default="radial", choices=FIELD_NAMES,
                    help="light field (default radial)")
-    p.add_argument("--steps", type=_positive_int, default=1000,
+    p.add_argument("--steps", type=positive_int, default=1000,
                    help="control steps of dt_s = 1 s robot time each (default 1000)")
     p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
-    p.add_argument("--frame-every", type=_positive_int, default=10,
+    p.add_argument("--frame-every", type=positive_int, default=10,
                    help="record a frame every this many steps (default 10)")
 
 

@@ -14,6 +14,7 @@ see ``tests/test_fields.py``).
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -47,7 +48,7 @@ def _quadrature_grid(half_width_m: float, panels: int, order: int) -> tuple[np.n
     return pts, ww
 
 
-class Field:
+class Field(ABC):
     """Base class: a light field over the plane.
 
     Subclasses implement :meth:`values`. ``time_varying`` fields depend on ``t_s``; the others
@@ -60,9 +61,9 @@ class Field:
     quad_panels: int = QUAD_PANELS
     """Quadrature panels per axis; time-varying fields use fewer, as they integrate every step."""
 
+    @abstractmethod
     def values(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
         """Light at ``points`` ``(..., 2)`` [m] and time ``t_s`` [s], shape ``(...)``."""
-        raise NotImplementedError
 
     def __call__(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
         return self.values(np.asarray(points, dtype=np.float64), t_s)

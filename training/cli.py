@@ -17,17 +17,8 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from kilo_env.cli import positive_int
 from kilo_env.fields import FIELD_NAMES
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
 
 
 # ---------------------------------------------------------------------------------- train
@@ -39,11 +30,11 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
         "default recipe, overridden by --config FILE (JSON or TOML, the keys of "
         "DIR/config.json), overridden by the flags. Writes DIR/config.json, DIR/model.zip, "
         "DIR/vecnormalize.pkl, checkpoints in DIR/checkpoints and TensorBoard logs in DIR/tb.")
-    parser.add_argument("--robots", type=_positive_int, default=None,
+    parser.add_argument("--robots", type=positive_int, default=None,
                         help="swarm size of the final curriculum stage (default 40)")
     parser.add_argument("--field", choices=FIELD_NAMES, default=None,
                         help="light field (default radial)")
-    parser.add_argument("--total-steps", type=_positive_int, default=None,
+    parser.add_argument("--total-steps", type=positive_int, default=None,
                         help="agent-steps (samples) to train for")
     parser.add_argument("--seed", type=int, default=None, help="run seed (default 0)")
     parser.add_argument("--out", type=Path, required=True, help="run directory")
@@ -51,9 +42,9 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                         help="continue the run in --out from its newest checkpoint")
     parser.add_argument("--config", type=Path, default=None,
                         help="a JSON or TOML config file (see DIR/config.json of any run)")
-    parser.add_argument("--checkpoint-every", type=_positive_int, default=None,
+    parser.add_argument("--checkpoint-every", type=positive_int, default=None,
                         help="agent-steps between checkpoints")
-    parser.add_argument("--threads", type=_positive_int, default=None,
+    parser.add_argument("--threads", type=positive_int, default=None,
                         help="torch threads (default 1: fastest on 2 shared cores)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
@@ -133,15 +124,15 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
         "DIR/compare.json, DIR/error_curves.png and each policy's harness files.")
     parser.add_argument("--ppo", action="append", default=[], metavar="PATH",
                         help="a trained run directory or model.zip (repeatable)")
-    parser.add_argument("--robots", type=_positive_int, default=40, help="default 40")
+    parser.add_argument("--robots", type=positive_int, default=40, help="default 40")
     parser.add_argument("--field", choices=FIELD_NAMES, default="radial", help="default radial")
-    parser.add_argument("--episodes", type=_positive_int, default=8, help="default 8")
-    parser.add_argument("--max-cycles", type=_positive_int, default=1000,
+    parser.add_argument("--episodes", type=positive_int, default=8, help="default 8")
+    parser.add_argument("--max-cycles", type=positive_int, default=1000,
                         help="control steps (1 s each) per episode (default 1000)")
     parser.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
-    parser.add_argument("--t-sw", type=_positive_int, default=80,
+    parser.add_argument("--t-sw", type=positive_int, default=80,
                         help="exploration samples of the individual control (default 80)")
-    parser.add_argument("--record-every", type=_positive_int, default=10,
+    parser.add_argument("--record-every", type=positive_int, default=10,
                         help="keep the metrics of every this many steps (default 10)")
     parser.add_argument("--out", type=Path, default=Path("out/compare"),
                         help="output folder (default out/compare)")

@@ -46,7 +46,26 @@ def resolve_run_files(path: str | os.PathLike) -> tuple[Path, Path | None, Path 
     return path, norm if norm.is_file() else None, config
 
 
-class PPOPolicy:
+def check_n_agents(n_agents: Any) -> int:
+    """``n_agents`` as an int, or ValueError."""
+    if isinstance(n_agents, bool) or not isinstance(n_agents, int | np.integer) or n_agents < 0:
+        raise ValueError(f"n_agents must be an integer >= 0, got {n_agents!r}")
+    return int(n_agents)
+
+
+class SavedPolicy:
+    """Shared by the policies that load a trained model from a run directory."""
+
+    @classmethod
+    def for_env(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any):
+        """A policy for ``env`` (a kilo_env ParallelEnv; None: no layout/horizon checks)."""
+        if env is not None:
+            kwargs.setdefault("layout", env.layout)
+            kwargs.setdefault("horizon_s", env.horizon_s)
+        return cls(path, **kwargs)
+
+
+class PPOPolicy(SavedPolicy):
     """A saved SB3 PPO model as a decentralised swarm policy (see the module docstring).
 
     Args:
@@ -85,18 +104,8 @@ class PPOPolicy:
         self.deterministic = bool(deterministic)
         self.n_agents = 0
 
-    @classmethod
-    def for_env(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any) -> PPOPolicy:
-        """A policy for ``env`` (a kilo_env ParallelEnv; None: no layout/horizon checks)."""
-        if env is not None:
-            kwargs.setdefault("layout", env.layout)
-            kwargs.setdefault("horizon_s", env.horizon_s)
-        return cls(path, **kwargs)
-
     def reset(self, seed: int | None, n_agents: int) -> None:
-        if isinstance(n_agents, bool) or not isinstance(n_agents, int | np.integer) or n_agents < 0:
-            raise ValueError(f"n_agents must be an integer >= 0, got {n_agents!r}")
-        self.n_agents = int(n_agents)
+        self.n_agents = check_n_agents(n_agents)
         if not self.deterministic and seed is not None:
             import torch
 

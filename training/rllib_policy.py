@@ -18,12 +18,12 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from baselines.policy import check_observations
 from kilo_env.observation import ObservationLayout
+from training.policy import SavedPolicy, check_n_agents
 
 __all__ = ["RLlibPolicy", "resolve_rllib_checkpoint"]
 
@@ -55,7 +55,7 @@ def resolve_rllib_checkpoint(path: str | os.PathLike) -> tuple[Path, Path | None
     return ckpt, config
 
 
-class RLlibPolicy:
+class RLlibPolicy(SavedPolicy):
     """A saved RLlib PPO checkpoint as a decentralised swarm policy (module docstring).
 
     Args:
@@ -109,18 +109,8 @@ class RLlibPolicy:
         self.n_agents = 0
         self._generator = torch.Generator()
 
-    @classmethod
-    def for_env(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any) -> RLlibPolicy:
-        """A policy for ``env`` (a kilo_env ParallelEnv; None: no layout/horizon checks)."""
-        if env is not None:
-            kwargs.setdefault("layout", env.layout)
-            kwargs.setdefault("horizon_s", env.horizon_s)
-        return cls(path, **kwargs)
-
     def reset(self, seed: int | None, n_agents: int) -> None:
-        if isinstance(n_agents, bool) or not isinstance(n_agents, int | np.integer) or n_agents < 0:
-            raise ValueError(f"n_agents must be an integer >= 0, got {n_agents!r}")
-        self.n_agents = int(n_agents)
+        self.n_agents = check_n_agents(n_agents)
         if seed is not None:
             self._generator.manual_seed(int(seed))
         else:
