@@ -137,7 +137,6 @@ class SwarmSim:
         r = cfg.init_jitter_m * np.sqrt(rng.uniform(size=(m, self.n_robots)))
         t = rng.uniform(0, 2 * np.pi, size=(m, self.n_robots))
         pos += np.stack([r * np.cos(t), r * np.sin(t)], -1)
-        self.pos[idx] = pos
         self.heading[idx] = rng.uniform(-np.pi, np.pi, size=(m, self.n_robots))
         gain = 1.0 + cfg.calibration_spread * rng.standard_normal((m, self.n_robots, 2))
         self.leg_gain[idx] = np.clip(gain, 0.2, 2.0)
@@ -145,7 +144,6 @@ class SwarmSim:
         self.signal[idx] = 0
         self.last_action[idx] = 0
         self.steps[idx] = 0
-        pos = self.pos[idx]
         resolve_contacts(pos, cfg.radius_m, backend=self.backend)
         self.pos[idx] = pos
         self._sense_light(idx)
