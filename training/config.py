@@ -173,6 +173,23 @@ class TrainConfig:
             fh.write("\n")
 
 
+def save_for_run(config: TrainConfig, run_dir: Path, resume: bool,
+                 config_file: str = "config.json") -> None:
+    """Write ``config`` to ``run_dir``; when resuming, first check that it matches the saved
+    config in everything but ``total_steps`` (ValueError naming what differs)."""
+    path = Path(run_dir) / config_file
+    if resume:
+        if not path.is_file():
+            raise ValueError(f"resume: {path} does not exist")
+        saved = TrainConfig.load(path).to_dict()
+        wanted = config.to_dict()
+        differ = sorted(k for k in wanted if k != "total_steps" and wanted[k] != saved[k])
+        if differ:
+            raise ValueError(f"resume: {differ} differ from {path}; resume "
+                             "with the saved config (only total_steps may change)")
+    config.save(path)
+
+
 def default_recipe() -> TrainConfig:
     """The default recipe (docs/TRAINING.md): radial field, 40 robots, local reward."""
     return TrainConfig()

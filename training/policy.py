@@ -64,6 +64,18 @@ class SavedPolicy:
             kwargs.setdefault("horizon_s", env.horizon_s)
         return cls(path, **kwargs)
 
+    def _training_view(self, observations: np.ndarray) -> np.ndarray:
+        """The observations with the clock slot transformed as in training."""
+        obs = np.asarray(observations, dtype=np.float32)
+        cfg = self.train_config
+        if cfg is not None:
+            if cfg.clock != "mask" and self.horizon_s is None:
+                raise ValueError(f"clock mode {cfg.clock!r} needs horizon_s (the env's episode "
+                                 "length); build the policy with for_env(path, env)")
+            obs = transform_observations(obs, cfg.clock, self.horizon_s or 1.0,
+                                         cfg.clock_horizon_s)
+        return obs
+
 
 class PPOPolicy(SavedPolicy):
     """A saved SB3 PPO model as a decentralised swarm policy (see the module docstring).
@@ -113,14 +125,7 @@ class PPOPolicy(SavedPolicy):
 
     def preprocess(self, observations: np.ndarray) -> np.ndarray:
         """The observations as the network saw them in training."""
-        obs = np.asarray(observations, dtype=np.float32)
-        cfg = self.train_config
-        if cfg is not None:
-            if cfg.clock != "mask" and self.horizon_s is None:
-                raise ValueError(f"clock mode {cfg.clock!r} needs horizon_s (the env's episode "
-                                 "length); build the policy with for_env(path, env)")
-            obs = transform_observations(obs, cfg.clock, self.horizon_s or 1.0,
-                                         cfg.clock_horizon_s)
+        obs = self._training_view(observations)
         norm = self.normalize
         if norm is not None and norm.norm_obs:
             rms = norm.obs_rms

@@ -53,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from training.config import TrainConfig
+from training.config import TrainConfig, save_for_run
 
 ENV_NAME = "kilo_env_rllib"
 MODULE_ID = "shared"
@@ -239,16 +239,7 @@ def train_rllib(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     run_dir = Path(out_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     state = _read_latest(run_dir) if resume else None
-    if resume:
-        if not (run_dir / CONFIG_FILE).is_file():
-            raise ValueError(f"resume: {run_dir / CONFIG_FILE} does not exist")
-        saved = TrainConfig.load(run_dir / CONFIG_FILE).to_dict()
-        wanted = config.to_dict()
-        differ = sorted(k for k in wanted if k != "total_steps" and wanted[k] != saved[k])
-        if differ:
-            raise ValueError(f"resume: {differ} differ from {run_dir / CONFIG_FILE}; resume "
-                             "with the saved config (only total_steps may change)")
-    config.save(run_dir / CONFIG_FILE)
+    save_for_run(config, run_dir, resume, CONFIG_FILE)
     torch.set_num_threads(config.torch_threads)
     _init_ray(address)
     bounds = config.stage_bounds()

@@ -118,16 +118,7 @@ class RLlibPolicy(SavedPolicy):
 
     def preprocess(self, observations: np.ndarray) -> np.ndarray:
         """The observations as the network saw them in training."""
-        from training.envs import transform_observations
-
-        obs = np.asarray(observations, dtype=np.float32)
-        cfg = self.train_config
-        if cfg is not None:
-            if cfg.clock != "mask" and self.horizon_s is None:
-                raise ValueError(f"clock mode {cfg.clock!r} needs horizon_s (the env's episode "
-                                 "length); build the policy with for_env(path, env)")
-            obs = transform_observations(obs, cfg.clock, self.horizon_s or 1.0,
-                                         cfg.clock_horizon_s)
+        obs = self._training_view(observations)
         if self.obs_filter is not None:
             obs = np.asarray(self.obs_filter.normalise(obs), dtype=np.float32)
         return obs

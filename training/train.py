@@ -51,7 +51,7 @@ from training.checkpoint import (
     write_checkpoint,
     write_json,
 )
-from training.config import TrainConfig
+from training.config import TrainConfig, save_for_run
 from training.envs import make_stage_env
 
 
@@ -152,14 +152,7 @@ def train(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     run_dir = Path(out_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     state = read_checkpoint(run_dir) if resume else None
-    if resume:
-        saved = TrainConfig.load(run_dir / CONFIG_FILE).to_dict()
-        wanted = config.to_dict()
-        differ = sorted(k for k in wanted if k != "total_steps" and wanted[k] != saved[k])
-        if differ:
-            raise ValueError(f"resume: {differ} differ from {run_dir / CONFIG_FILE}; resume "
-                             "with the saved config (only total_steps may change)")
-    config.save(run_dir / CONFIG_FILE)
+    save_for_run(config, run_dir, resume, CONFIG_FILE)
     torch.set_num_threads(config.torch_threads)
     set_random_seed(config.seed)
     clock = WallClock(state.wall_time_s if state else 0.0)
