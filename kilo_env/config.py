@@ -193,6 +193,17 @@ def env_config_from_kwargs(**kwargs: Any) -> EnvConfig:
     return EnvConfig(swarm=swarm, **kwargs)
 
 
+def resolve_env_config(config: EnvConfig | None, kwargs: dict[str, Any]) -> EnvConfig:
+    """``config`` itself, or an EnvConfig from the flat keywords; not both."""
+    if config is None:
+        return env_config_from_kwargs(**kwargs)
+    if kwargs:
+        raise ValueError(f"pass either config= or keywords, not both (got {sorted(kwargs)})")
+    if not isinstance(config, EnvConfig):
+        raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
+    return config
+
+
 def _field_or_error(value: Any) -> Field:
     if isinstance(value, Field):
         return value

@@ -56,7 +56,7 @@ from gymnasium.utils import EzPickle
 from pettingzoo import ParallelEnv
 
 from kilo_env.actions import N_MOTIONS, N_UPDATES
-from kilo_env.config import REWARD_TERMS, EnvConfig, env_config_from_kwargs
+from kilo_env.config import REWARD_TERMS, EnvConfig, resolve_env_config
 from kilo_env.core import SwarmSim
 from kilo_env.fields import LIGHT_MAX
 from kilo_env.measure import swarm_metrics
@@ -84,12 +84,7 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
 
     def __init__(self, config: EnvConfig | None = None, **kwargs: Any):
         EzPickle.__init__(self, config, **kwargs)
-        if config is None:
-            config = env_config_from_kwargs(**kwargs)
-        elif kwargs:
-            raise ValueError(f"pass either config= or keywords, not both (got {sorted(kwargs)})")
-        elif not isinstance(config, EnvConfig):
-            raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
+        config = resolve_env_config(config, kwargs)
         self.config = config
         self.render_mode = config.render_mode
         swarm = config.swarm

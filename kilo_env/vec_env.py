@@ -44,7 +44,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
 from kilo_env.actions import N_MOTIONS, N_UPDATES
-from kilo_env.config import REWARD_TERMS, EnvConfig, env_config_from_kwargs
+from kilo_env.config import REWARD_TERMS, EnvConfig, resolve_env_config
 from kilo_env.core import SwarmSim
 from kilo_env.measure import swarm_metrics
 from kilo_env.observation import ObservationLayout, build_observations
@@ -66,12 +66,7 @@ class KiloVecEnv(VecEnv):
     def __init__(self, n_swarms: int = 1, config: EnvConfig | None = None, **kwargs: Any):
         if isinstance(n_swarms, bool) or not isinstance(n_swarms, int | np.integer) or n_swarms < 1:
             raise ValueError(f"n_swarms must be an integer >= 1, got {n_swarms!r}")
-        if config is None:
-            config = env_config_from_kwargs(**kwargs)
-        elif kwargs:
-            raise ValueError(f"pass either config= or keywords, not both (got {sorted(kwargs)})")
-        elif not isinstance(config, EnvConfig):
-            raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
+        config = resolve_env_config(config, kwargs)
         if config.render_mode not in (None, "rgb_array"):
             raise ValueError(f"KiloVecEnv renders only 'rgb_array', got {config.render_mode!r}")
         self.config = config

@@ -101,18 +101,24 @@ def run_train(args: argparse.Namespace) -> int:
     except (ValueError, TypeError, OSError) as err:
         print(f"kilo-env train: error: {err}", file=sys.stderr)
         return 2
+    return run_training(
+        lambda: train(config, args.out, resume=args.resume, progress=not args.no_progress),
+        TrainingInterrupted, args.out, f"trained {config.total_steps} agent-steps")
+
+
+def run_training(start, interrupted: type[BaseException], out, done: str) -> int:
+    """Run ``start()`` as a command: exit 130 with a resume hint when ``interrupted`` is
+    raised, 2 with the message on ValueError, 0 after printing ``done`` and the wall time."""
     t0 = time.perf_counter()
     try:
-        model = train(config, args.out, resume=args.resume, progress=not args.no_progress)
-    except TrainingInterrupted as stop:
-        print(f"kilo-env train: {stop}; continue with --resume --out {args.out}",
-              file=sys.stderr)
+        written = start()
+    except interrupted as stop:
+        print(f"kilo-env train: {stop}; continue with --resume --out {out}", file=sys.stderr)
         return 130
     except ValueError as err:
         print(f"kilo-env train: error: {err}", file=sys.stderr)
         return 2
-    print(f"trained {config.total_steps} agent-steps in {time.perf_counter() - t0:.0f} s; "
-          f"wrote {model}")
+    print(f"{done} in {time.perf_counter() - t0:.0f} s; wrote {written}")
     return 0
 
 

@@ -46,7 +46,6 @@ import json
 import shutil
 import signal
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -330,7 +329,7 @@ def add_rllib_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
 
 def run_rllib_train(args: argparse.Namespace) -> int:
     """``kilo-env train --backend rllib``: the same flags and config as the SB3 path."""
-    from training.cli import config_from_args
+    from training.cli import config_from_args, run_training
 
     try:
         import ray  # noqa: F401
@@ -348,18 +347,8 @@ def run_rllib_train(args: argparse.Namespace) -> int:
     except (ValueError, TypeError, OSError) as err:
         print(f"kilo-env train: error: {err}", file=sys.stderr)
         return 2
-    t0 = time.perf_counter()
-    try:
-        final = train_rllib(config, args.out, resume=args.resume,
-                            progress=not args.no_progress, env_runners=env_runners,
-                            address=getattr(args, "address", None))
-    except TrainingInterruptedRLlib as stop:
-        print(f"kilo-env train: {stop}; continue with --resume --out {args.out}",
-              file=sys.stderr)
-        return 130
-    except ValueError as err:
-        print(f"kilo-env train: error: {err}", file=sys.stderr)
-        return 2
-    print(f"trained {config.total_steps} agent-steps with RLlib in "
-          f"{time.perf_counter() - t0:.0f} s; wrote {final}")
-    return 0
+    return run_training(
+        lambda: train_rllib(config, args.out, resume=args.resume, progress=not args.no_progress,
+                            env_runners=env_runners, address=getattr(args, "address", None)),
+        TrainingInterruptedRLlib, args.out,
+        f"trained {config.total_steps} agent-steps with RLlib")
