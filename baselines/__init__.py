@@ -3,7 +3,7 @@ random policy, all behind one :class:`Policy` protocol (stacked observations in,
 actions ``(n_agents, 3)`` out).
 
 >>> import kilo_env
->>> from baselines import make_policy, run_episode
+>>> from kilo_env.baselines import make_policy, run_episode
 >>> env = kilo_env.parallel_env(n_robots=40, max_cycles=1000)
 >>> policy = make_policy("paper", env=env)
 >>> final_metrics = run_episode(env, policy, seed=0)  # doctest: +SKIP
@@ -13,10 +13,19 @@ from __future__ import annotations
 
 from typing import Any
 
-from baselines.control import DiffusionController, IndividualController, RandomPolicy
-from baselines.motion import CBPT, CBPTParams, random_walk
-from baselines.paper import PAPER_PARAM_NAMES, PaperController, PaperParams, Phase, Signal
-from baselines.policy import Policy, act_dict, run_episode, stack_observations
+from kilo_env.baselines.control import DiffusionController, IndividualController, RandomPolicy
+from kilo_env.baselines.motion import CBPT, CBPTParams, random_walk
+from kilo_env.baselines.paper import PAPER_PARAM_NAMES, PaperController, PaperParams, Phase, Signal
+from kilo_env.baselines.policy import (
+    Policy,
+    act_dict,
+    episode_seed,
+    policy_kind,
+    policy_kinds,
+    register_policy_kind,
+    run_episode,
+    stack_observations,
+)
 
 __all__ = [
     "CBPT",
@@ -31,8 +40,12 @@ __all__ = [
     "RandomPolicy",
     "Signal",
     "act_dict",
+    "episode_seed",
     "make_policy",
+    "policy_kind",
+    "policy_kinds",
     "random_walk",
+    "register_policy_kind",
     "run_episode",
     "stack_observations",
 ]
@@ -42,27 +55,21 @@ POLICY_NAMES = ("paper", "individual", "diffusion", "random")
 
 def make_policy(name: str, env: Any = None, **kwargs: Any) -> Policy:
     """A policy by name: ``paper``, ``individual``, ``diffusion``, ``random``,
-    ``ppo:PATH`` (a trained model, :class:`training.policy.PPOPolicy`) or ``rllib:PATH`` (a
-    model trained with RLlib, :class:`training.rllib_policy.RLlibPolicy`).
+    or ``KIND:ARG`` for a registered policy kind (:func:`register_policy_kind`; the training
+    extra registers ``ppo:PATH`` and ``rllib:PATH`` for trained models).
 
     ``env`` (optional): a kilo_env env to take the observation layout from (and, for
     ``paper``, ``r_comm_mm`` and ``dt_s``). Keywords go to the policy: for ``paper`` any
     :class:`PaperParams` field (or ``params=``) and ``layout=``; for ``individual`` ``t_sw``,
     ``cbpt`` and ``layout``; for the others ``layout``.
     """
-    if isinstance(name, str) and name.startswith("ppo:"):
-        # A trained shared PPO model (needs the `training` extra): ``ppo:RUN_DIR_OR_ZIP``.
-        from training.policy import PPOPolicy
-
-        return PPOPolicy.for_env(name.removeprefix("ppo:"), env, **kwargs)
-    if isinstance(name, str) and name.startswith("rllib:"):
-        # A shared policy trained with RLlib (needs the `scale` extra): ``rllib:RUN_OR_CKPT``.
-        from training.rllib_policy import RLlibPolicy
-
-        return RLlibPolicy.for_env(name.removeprefix("rllib:"), env, **kwargs)
+    if isinstance(name, str) and ":" in name:
+        kind, _, arg = name.partition(":")
+        return policy_kind(kind)(arg, env, **kwargs)
     if name not in POLICY_NAMES:
-        raise ValueError(f"unknown policy {name!r}; choose one of {POLICY_NAMES} "
-                         "or ppo:PATH or rllib:PATH")
+        kinds = " or ".join(f"{k}:PATH" for k in policy_kinds())
+        raise ValueError(f"unknown policy {name!r}; choose one of {POLICY_NAMES}"
+                         + (f" or {kinds}" if kinds else ""))
     if env is not None:
         if "layout" in kwargs:
             raise ValueError("pass either env= or layout=, not both")

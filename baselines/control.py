@@ -16,10 +16,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from kilo_env.baselines.motion import CBPT, CBPTParams, _check_int, random_walk
+from kilo_env.baselines.obs import ObsView, SlotIndex
+from kilo_env.baselines.policy import action_nvec, check_observations, policy_rng
 
-from baselines.motion import CBPT, CBPTParams, _check_int, random_walk
-from baselines.obs import ObsView, SlotIndex
-from baselines.policy import action_nvec, check_observations, policy_rng
 from kilo_env.actions import Update
 from kilo_env.observation import ObservationLayout
 

@@ -36,7 +36,7 @@ paper's Eq. 1, ``weights="paper"``) or ``FIRMWARE_MIX`` for ``firmware_mix_itera
 time credit -- with ``dt_s = 1`` a robot iterates on 4 of every 5 steps (``HOLD`` on the
 fifth), so 100 iterations take 125 s as on the robots.
 
-Phototaxis: CBPT (:class:`baselines.motion.CBPT`) towards the robot's own estimate, which
+Phototaxis: CBPT (:class:`kilo_env.baselines.motion.CBPT`) towards the robot's own estimate, which
 keeps being averaged with ``Update.NEIGHBOURS`` on the same iteration schedule -- except on
 steps when a heard neighbour does not signal *sharing* (its estimate is not a consensus
 value), when the robot holds. Phototaxis is never interrupted by dispersing neighbours.
@@ -56,10 +56,17 @@ from enum import IntEnum
 from typing import Any
 
 import numpy as np
+from kilo_env.baselines.motion import (
+    CBPT,
+    CBPTParams,
+    _check_int,
+    _check_nonneg,
+    _is_number,
+    random_walk,
+)
+from kilo_env.baselines.obs import ObsView, SlotIndex
+from kilo_env.baselines.policy import check_observations, policy_rng
 
-from baselines.motion import CBPT, CBPTParams, _check_int, _check_nonneg, _is_number, random_walk
-from baselines.obs import ObsView, SlotIndex
-from baselines.policy import check_observations, policy_rng
 from kilo_env.actions import Motion, Update
 from kilo_env.observation import ObservationLayout
 

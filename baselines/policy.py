@@ -22,7 +22,11 @@ __all__ = [
     "Policy",
     "act_dict",
     "action_nvec",
+    "policy_kind",
+    "policy_kinds",
+    "register_policy_kind",
     "check_observations",
+    "episode_seed",
     "policy_rng",
     "run_episode",
     "stack_observations",
@@ -52,6 +56,55 @@ def policy_rng(seed: int | None, stream: int) -> np.random.Generator:
     if not isinstance(seed, int | np.integer) or isinstance(seed, bool):
         raise ValueError(f"seed must be an integer or None, got {seed!r}")
     return np.random.default_rng([int(seed), int(stream)])
+
+
+PolicyFactory = Callable[..., "Policy"]
+"""Makes a policy of a registered kind: ``factory(arg, env, **kwargs)``."""
+
+ENTRY_POINT_GROUP = "kilo_env.policies"
+"""Packages provide policy kinds under this entry-point group (name = kind, object = factory),
+so that any process (a sweep worker too) finds them without the controllers importing them."""
+
+_KINDS: dict[str, PolicyFactory] = {}
+
+
+def register_policy_kind(kind: str, factory: PolicyFactory) -> None:
+    """Make ``make_policy(f"{kind}:ARG", env, **kw)`` call ``factory(ARG, env, **kw)``."""
+    if not isinstance(kind, str) or not kind.isidentifier():
+        raise ValueError(f"a policy kind must be an identifier, got {kind!r}")
+    if not callable(factory):
+        raise ValueError(f"the factory of policy kind {kind!r} must be callable")
+    _KINDS[kind] = factory
+
+
+def _entry_points() -> dict[str, Any]:
+    from importlib.metadata import entry_points
+
+    return {ep.name: ep for ep in entry_points(group=ENTRY_POINT_GROUP)}
+
+
+def policy_kinds() -> tuple[str, ...]:
+    """The registered policy kinds (``ppo``, ``rllib``, ... when installed)."""
+    return tuple(sorted(set(_KINDS) | set(_entry_points())))
+
+
+def policy_kind(kind: str) -> PolicyFactory:
+    """The factory of policy kind ``kind``, or ValueError naming the known kinds."""
+    if kind not in _KINDS:
+        found = _entry_points().get(kind)
+        if found is None:
+            raise ValueError(f"unknown policy kind {kind!r}; registered: {list(policy_kinds())}")
+        try:
+            _KINDS[kind] = found.load()
+        except ImportError as err:
+            raise ValueError(f"policy kind {kind!r} needs an extra that is not installed: "
+                             f"{err}") from None
+    return _KINDS[kind]
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """The seed of episode ``episode`` of a run seeded ``seed``."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint32)[0])
 
 
 def action_nvec(layout: ObservationLayout) -> np.ndarray:

@@ -1,13 +1,575 @@
-"""Run the kilo_env benchmarks: ``python benchmarks/bench.py [--quick] [--json PATH] ...``.
+"""Benchmarks of kilo_env against its performance targets and its peers (``kilo-env bench``).
 
-The same as ``kilo-env bench`` (see :mod:`kilo_env.bench` for the rows and the targets).
+Every row is measured in one run, as the median of several repetitions after a warm-up,
+with random actions drawn before the timed loop (for kilo_env and the peers alike):
+
+============ ===========================================================================
+env          the ParallelEnv, 1 swarm of 40 robots, full PettingZoo API (dict in, dicts out)
+             -- against mpe2 ``simple_spread_v3`` with N = 40 (target: >= 100 x)
+vecenv       the SB3 VecEnv ``KiloVecEnv``, 64 swarms x 40 robots -- against VMAS
+             ``dispersion`` (CPU, 64 envs, 40 agents) (targets: >= 1e6 agent-steps/s and
+             >= 40 x VMAS)
+big          1 swarm of 10,000 robots: core + observations + rewards, in a fresh process
+             (targets: >= 1e5 agent-steps/s, peak memory < 1 GiB)
+scaling      per-step time of 1 swarm (core + observations + rewards) for N = 100 .. 10,000
+             (target: grows no worse than N log N from 100 to 10,000)
+training     the default PPO recipe (``kilo_env.training.recipe``), a few rollouts: the wall share
+             time spent in ``KiloVecEnv.step`` / ``reset`` (target: <= 20 %)
+============ ===========================================================================
+
+The machine may be shared: the peers are measured in the same run (the ratios are what the
+targets are about), and the load average before and after each row is reported.
+Rates are agent-steps per second (robots x steps / s); ``cpu`` rates divide by the process's
+CPU time instead of the wall time.
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import math
+import os
+import platform
+import statistics
 import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
-from kilo_env.bench import main
+import numpy as np
 
-if __name__ == "__main__":
+TARGETS = {
+    "env_vs_mpe2": 100.0,
+    "vecenv_rate": 1_000_000.0,
+    "vecenv_vs_vmas": 40.0,
+    "big_rate": 100_000.0,
+    "big_memory_bytes": 1024**3,
+    "scaling_vs_nlogn": 1.0,
+    "training_env_share": 0.20,
+}
+SCALING_N = (100, 200, 500, 1000, 2000, 5000, 10_000)
+ROWS = ("env", "vecenv", "big", "scaling", "training")
+
+
+# =========================================================================== helpers
+
+
+def _load() -> float:
+    try:
+        return os.getloadavg()[0]
+    except OSError:  # pragma: no cover
+        return float("nan")
+
+
+def measure(step: Callable[[], Any], agents_per_step: int, warmup: int, reps: int,
+            steps: int) -> dict[str, float]:
+    """Median over ``reps`` repetitions of ``steps`` calls of ``step`` (after ``warmup``)."""
+    for _ in range(warmup):
+        step()
+    walls, cpus = [], []
+    for _ in range(reps):
+        w0, c0 = time.perf_counter(), time.process_time()
+        for _ in range(steps):
+            step()
+        walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
+    wall, cpu = statistics.median(walls), statistics.median(cpus)
+    return {
+        "rate": agents_per_step * steps / wall,
+        "rate_cpu": agents_per_step * steps / max(cpu, 1e-12),
+        "step_s": wall / steps,
+        "reps": reps,
+        "steps": steps,
+        "spread": (max(walls) - min(walls)) / wall,
+    }
+
+
+def machine() -> dict[str, Any]:
+    """nproc, CPU model, versions."""
+    model = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    model = line.split(":", 1)[1].strip()
+                    break
+    except OSError:  # pragma: no cover
+        pass
+    from kilo_env import _fast
+
+    info = {
+        "nproc": os.cpu_count(),
+        "cpu": model,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "numba": _fast.NUMBA_VERSION,
+        "backend": _fast.get_backend(),
+        "load_start": _load(),
+    }
+    for name in ("scipy", "torch", "vmas", "mpe2", "pettingzoo", "stable_baselines3"):
+        try:
+            module = __import__(name)
+            info[name] = getattr(module, "__version__", "?")
+        except Exception:  # noqa: BLE001 - optional peers
+            info[name] = None
+    return info
+
+
+def _random_actions(rng: np.random.Generator, shape: tuple[int, ...], n_signals: int = 4
+                    ) -> np.ndarray:
+    return np.stack([rng.integers(0, hi, size=shape) for hi in (4, 6, n_signals)], axis=-1)
+
+
+# =========================================================================== rows
+
+
+def bench_env(reps: int, steps: int, peers: bool) -> dict[str, Any]:
+    """ParallelEnv 1 x 40 against mpe2 simple_spread_v3 (N = 40)."""
+    import kilo_env
+
+    out: dict[str, Any] = {"load_before": _load()}
+    env = kilo_env.parallel_env(n_robots=40, max_cycles=10**9)
+    env.reset(seed=0)
+    agents = list(env.agents)
+    total = steps * (reps + 1)
+    acts = _random_actions(np.random.default_rng(0), (total, 40))
+    it = iter(range(10**12))
+
+    def step() -> None:
+        t = next(it) % total
+        env.step(dict(zip(agents, acts[t], strict=True)))
+
+    out["kilo"] = measure(step, 40, warmup=steps, reps=reps, steps=steps)
+    if peers:
+        try:
+            from mpe2 import simple_spread_v3
+        except ImportError:
+            out["mpe2"] = None
+        else:
+            penv = simple_spread_v3.parallel_env(N=40, max_cycles=10**9,
+                                                 continuous_actions=False)
+            penv.reset(seed=0)
+            pagents = list(penv.agents)
+            psteps = max(5, steps // 50)
+            pacts = np.random.default_rng(0).integers(0, 5, size=(psteps * (reps + 1), 40))
+            pit = iter(range(10**12))
+
+            def pstep() -> None:
+                t = next(pit) % len(pacts)
+                penv.step(dict(zip(pagents, pacts[t].tolist(), strict=True)))
+
+            out["mpe2"] = measure(pstep, 40, warmup=2, reps=reps, steps=psteps)
+    out["load_after"] = _load()
+    return out
+
+
+def bench_vecenv(reps: int, steps: int, peers: bool) -> dict[str, Any]:
+    """KiloVecEnv 64 x 40 against VMAS dispersion (CPU, 64 envs, 40 agents)."""
+    out: dict[str, Any] = {"load_before": _load()}
+    b, n = 64, 40
+    total = steps * (reps + 2)
+    acts = _random_actions(np.random.default_rng(1), (total, b * n))
+    try:
+        from kilo_env.vec_env import KiloVecEnv
+    except ImportError:
+        KiloVecEnv = None  # noqa: N806
+    if KiloVecEnv is not None:
+        venv = KiloVecEnv(n_swarms=b, n_robots=n)
+        venv.seed(0)
+        venv.reset()
+        it = iter(range(10**12))
+
+        def step() -> None:
+            venv.step(acts[next(it) % total])
+
+        out["kilo"] = measure(step, b * n, warmup=steps, reps=reps, steps=steps)
+        out["kilo"]["what"] = "KiloVecEnv"
+        from kilo_env import _fast
+
+        cpus = _fast._cpu_count()
+        if _fast.HAVE_NUMBA and cpus > 1 and _fast.get_threads() == 1:
+            # the same, with the swarms split over every CPU (information, not a target row)
+            _fast.set_threads(cpus)
+            try:
+                venv.seed(0)
+                venv.reset()
+                out["kilo_threads"] = measure(step, b * n, warmup=steps, reps=reps,
+                                              steps=steps)
+                out["kilo_threads"]["threads"] = cpus
+            finally:
+                _fast.set_threads(1)
+    else:  # the VecEnv-equivalent core
+        out["kilo"] = _bench_core(b, n, reps, steps, warmup=steps)
+        out["kilo"]["what"] = "core (VecEnv-equivalent)"
+    if peers:
+        out["vmas"] = _bench_vmas(b, n, reps, max(3, steps // 10))
+    out["load_after"] = _load()
+    return out
+
+
+def _bench_vmas(num_envs: int, n_agents: int, reps: int, steps: int) -> dict[str, Any] | None:
+    try:
+        import torch
+        import vmas
+    except ImportError:
+        return None
+    env = vmas.make_env("dispersion", num_envs=num_envs, device="cpu",
+                        continuous_actions=True, n_agents=n_agents, seed=0)
+    env.reset()
+    gen = torch.Generator().manual_seed(0)
+    total = steps * (reps + 1) + 2
+    pool = [[2 * torch.rand((num_envs, 2), generator=gen) - 1 for _ in range(n_agents)]
+            for _ in range(total)]
+    it = iter(range(10**12))
+
+    def step() -> None:
+        env.step(pool[next(it) % total])
+
+    with torch.no_grad():
+        res = measure(step, num_envs * n_agents, warmup=2, reps=reps, steps=steps)
+    res["torch_threads"] = torch.get_num_threads()
+    return res
+
+
+def _core_stepper(b: int, n: int, seed: int = 0, motion: bool = True
+                  ) -> tuple[Callable[[], None], Any]:
+    """One step of the batched core as the VecEnv uses it: SwarmSim.step, observations and
+    every reward term. ``motion=False``: every robot STOPs (no new contacts)."""
+    from kilo_env.config import REWARD_TERMS, SwarmConfig
+    from kilo_env.core import SwarmSim
+    from kilo_env.observation import ObservationLayout, build_observations
+    from kilo_env.reward import combine, reward_shares
+
+    cfg = SwarmConfig(n_robots=n)
+    sim = SwarmSim(cfg, n_swarms=b)
+    sim.reset(seed=seed)
+    layout = ObservationLayout(cfg.n_signals, 8)
+    weights = {"spatial_accuracy": 1.0, "accuracy": 1.0, "lost": 1.0}
+    pool = _random_actions(np.random.default_rng(seed + 1), (64, b, n))
+    if not motion:
+        pool[..., 0] = 0
+    it = iter(range(10**12))
+    stats = getattr(sim, "_contact_stats", None)
+    sim.pushes = 0  # contact pushes summed over the steps (numba backend)
+
+    def step() -> None:
+        sim.step(pool[next(it) % 64])
+        if stats is not None:
+            sim.pushes += int(sim._contact_stats[5])
+        build_observations(sim, layout, 1200.0)
+        combine(reward_shares(sim, REWARD_TERMS), weights)
+
+    return step, sim
+
+
+def _bench_core(b: int, n: int, reps: int, steps: int, warmup: int) -> dict[str, Any]:
+    step, _ = _core_stepper(b, n)
+    return measure(step, b * n, warmup=warmup, reps=reps, steps=steps)
+
+
+def _big_child(n: int, reps: int, steps: int, queue) -> None:  # pragma: no cover - subprocess
+    import resource
+
+    from kilo_env.neighbours import default_method
+
+    step, sim = _core_stepper(1, n)
+    res = measure(step, n, warmup=max(2, steps // 2), reps=reps, steps=steps)
+    res["peak_rss_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    res["method"] = default_method(n, sim.backend)
+    res["backend"] = sim.backend
+    queue.put(res)
+
+
+def bench_big(reps: int, steps: int, n: int = 10_000) -> dict[str, Any]:
+    """1 swarm of ``n`` robots in a fresh process (so its peak RSS is its own)."""
+    import multiprocessing as mp
+
+    out: dict[str, Any] = {"load_before": _load()}
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    proc = ctx.Process(target=_big_child, args=(n, reps, steps, queue))
+    proc.start()
+    out["kilo"] = queue.get(timeout=3600)
+    proc.join()
+    out["load_after"] = _load()
+    return out
+
+
+def bench_scaling(reps: int, sizes: tuple[int, ...] = SCALING_N, budget_s: float = 0.3
+                  ) -> dict[str, Any]:
+    """Per-step time of 1 swarm for every size (core + observations + rewards)."""
+    out: dict[str, Any] = {"load_before": _load(), "n": [], "step_s": [], "stop_step_s": [],
+                           "pushes_per_robot_step": []}
+    for n in sizes:
+        for motion in (True, False):
+            step, sim = _core_stepper(1, n, motion=motion)
+            for _ in range(3):
+                step()
+            t0 = time.perf_counter()
+            step()
+            one = max(time.perf_counter() - t0, 1e-6)
+            steps = max(3, min(2000, int(budget_s / one)))
+            for _ in range(steps // 2):  # warm-up
+                step()
+            sim.pushes = 0
+            res = measure(step, n, warmup=0, reps=reps, steps=steps)
+            if motion:
+                out["n"].append(n)
+                out["step_s"].append(res["step_s"])
+                out["pushes_per_robot_step"].append(sim.pushes / (reps * steps * n))
+            else:
+                out["stop_step_s"].append(res["step_s"])
+    n0, n1 = out["n"][0], out["n"][-1]
+    growth = out["step_s"][-1] / out["step_s"][0]
+    nlogn = (n1 * math.log(n1)) / (n0 * math.log(n0))
+    slope = np.polyfit(np.log(out["n"]), np.log(out["step_s"]), 1)[0]
+    stop_growth = out["stop_step_s"][-1] / out["stop_step_s"][0]
+    out.update(growth=growth, nlogn_growth=nlogn, loglog_slope=float(slope),
+               stop_growth=stop_growth, load_after=_load())
+    return out
+
+
+def bench_training(total_rollouts: int = 3) -> dict[str, Any] | None:
+    """The default PPO recipe for a few rollouts; the share of wall time in env stepping."""
+    try:
+        from kilo_env.training.recipe import recipe
+        from kilo_env.training.train import train
+    except ImportError:
+        return None
+    import tempfile
+
+    from kilo_env.vec_env import KiloVecEnv
+
+    cfg = recipe()
+    cfg.total_steps = cfg.n_slots * cfg.ppo.n_steps * total_rollouts
+    cfg.checkpoint_every = cfg.total_steps * 10
+    spent = {"env": 0.0, "calls": 0}
+    orig_step, orig_reset = KiloVecEnv.step_wait, KiloVecEnv.reset
+
+    def timed_step(self):
+        t0 = time.perf_counter()
+        try:
+            return orig_step(self)
+        finally:
+            spent["env"] += time.perf_counter() - t0
+            spent["calls"] += 1
+
+    def timed_reset(self):
+        t0 = time.perf_counter()
+        try:
+            return orig_reset(self)
+        finally:
+            spent["env"] += time.perf_counter() - t0
+
+    out: dict[str, Any] = {"load_before": _load()}
+    KiloVecEnv.step_wait, KiloVecEnv.reset = timed_step, timed_reset
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            train(cfg, Path(tmp) / "run", progress=False, tensorboard=False)
+            wall = time.perf_counter() - t0
+    finally:
+        KiloVecEnv.step_wait, KiloVecEnv.reset = orig_step, orig_reset
+    out.update(wall_s=wall, env_s=spent["env"], env_share=spent["env"] / wall,
+               agent_steps=cfg.total_steps, samples_per_s=cfg.total_steps / wall,
+               n_slots=cfg.n_slots, n_steps=cfg.ppo.n_steps, load_after=_load())
+    return out
+
+
+# =========================================================================== report
+
+
+def _fmt_rate(x: float | None) -> str:
+    if x is None:
+        return "-"
+    return f"{x:,.0f}"
+
+
+def summarise(res: dict[str, Any]) -> list[dict[str, Any]]:
+    """Rows ``{row, measured, reference, target, ratio, met}``: ratio = measured / target."""
+    rows: list[dict[str, Any]] = []
+    t = TARGETS
+    if "env" in res:
+        r = res["env"]
+        kilo, peer = r["kilo"]["rate"], (r.get("mpe2") or {}).get("rate")
+        rows.append({"row": "env 1x40 (PettingZoo API), agent-steps/s", "measured": kilo,
+                     "reference": peer, "target": f">= {t['env_vs_mpe2']:.0f} x mpe2",
+                     "ratio": None if peer is None else kilo / peer / t["env_vs_mpe2"]})
+    if "vecenv" in res:
+        r = res["vecenv"]
+        kilo, peer = r["kilo"]["rate"], (r.get("vmas") or {}).get("rate")
+        rows.append({"row": f"vecenv 64x40 ({r['kilo'].get('what')}), agent-steps/s",
+                     "measured": kilo, "reference": None, "target": ">= 1,000,000",
+                     "ratio": kilo / t["vecenv_rate"]})
+        rows.append({"row": "vecenv 64x40 vs VMAS dispersion 64 envs", "measured": kilo,
+                     "reference": peer, "target": f">= {t['vecenv_vs_vmas']:.0f} x VMAS",
+                     "ratio": None if peer is None else kilo / peer / t["vecenv_vs_vmas"]})
+    if "big" in res:
+        r = res["big"]["kilo"]
+        rows.append({"row": f"1 swarm x 10,000 ({r['method']}), agent-steps/s",
+                     "measured": r["rate"], "reference": None, "target": ">= 100,000",
+                     "ratio": r["rate"] / t["big_rate"]})
+        rows.append({"row": "1 swarm x 10,000, peak RSS [MiB]",
+                     "measured": r["peak_rss_bytes"] / 2**20, "reference": None,
+                     "target": "< 1024", "ratio": t["big_memory_bytes"] / r["peak_rss_bytes"]})
+    if "scaling" in res:
+        r = res["scaling"]
+        rows.append({"row": "step time growth N=100 -> 10,000 (x)", "measured": r["growth"],
+                     "reference": r["nlogn_growth"], "target": "<= N log N growth",
+                     "ratio": r["nlogn_growth"] / r["growth"]})
+    if res.get("training"):
+        r = res["training"]
+        rows.append({"row": "training: env share of PPO wall time [%]",
+                     "measured": 100 * r["env_share"], "reference": None, "target": "<= 20 %",
+                     "ratio": t["training_env_share"] / max(r["env_share"], 1e-9)})
+    for row in rows:
+        row["met"] = None if row["ratio"] is None else bool(row["ratio"] >= 1.0)
+    return rows
+
+
+def print_report(res: dict[str, Any], file=sys.stdout) -> None:
+    m = res["machine"]
+    print(f"machine: {m['nproc']} CPUs, {m['cpu']}; python {m['python']}, numpy {m['numpy']}, "
+          f"numba {m['numba']}, backend {m['backend']}; load average at start "
+          f"{m['load_start']:.2f}", file=file)
+    for name in ROWS:
+        if name in res and res[name]:
+            r = res[name]
+            print(f"  {name}: load {r.get('load_before', float('nan')):.2f} -> "
+                  f"{r.get('load_after', float('nan')):.2f}", file=file)
+    if "env" in res:
+        r = res["env"]
+        print(f"  env: kilo {_fmt_rate(r['kilo']['rate'])} agent-steps/s "
+              f"(cpu {_fmt_rate(r['kilo']['rate_cpu'])}), mpe2 "
+              f"{_fmt_rate((r.get('mpe2') or {}).get('rate'))}", file=file)
+    if "vecenv" in res:
+        r = res["vecenv"]
+        vm = r.get("vmas") or {}
+        print(f"  vecenv: kilo {_fmt_rate(r['kilo']['rate'])} (cpu "
+              f"{_fmt_rate(r['kilo']['rate_cpu'])}), VMAS {_fmt_rate(vm.get('rate'))} "
+              f"(cpu {_fmt_rate(vm.get('rate_cpu'))}, torch threads {vm.get('torch_threads')})",
+              file=file)
+        if r.get("kilo_threads"):
+            kt = r["kilo_threads"]
+            print(f"  vecenv with KILO_ENV_THREADS={kt['threads']}: {_fmt_rate(kt['rate'])} "
+                  f"(cpu {_fmt_rate(kt['rate_cpu'])}; not the default: a busy machine "
+                  "stalls it)", file=file)
+    if "scaling" in res:
+        r = res["scaling"]
+        pairs = ", ".join(f"{n}: {1e3 * s:.3f} ms" for n, s in zip(r["n"], r["step_s"],
+                                                                 strict=True))
+        print(f"  scaling: {pairs}; log-log slope {r['loglog_slope']:.2f}", file=file)
+        stops = ", ".join(f"{n}: {1e3 * s:.3f} ms" for n, s in zip(r["n"], r["stop_step_s"],
+                                                                 strict=True))
+        pushes = ", ".join(f"{n}: {p:.1f}" for n, p in zip(r["n"], r["pushes_per_robot_step"],
+                                                         strict=True))
+        print(f"  scaling, all robots STOP (no contact passes): {stops}; growth "
+              f"{r['stop_growth']:.0f} x", file=file)
+        print(f"  scaling, contact pushes per robot and step: {pushes}", file=file)
+    if res.get("training"):
+        r = res["training"]
+        print(f"  training: {r['agent_steps']:,} agent-steps in {r['wall_s']:.1f} s "
+              f"({_fmt_rate(r['samples_per_s'])} samples/s), env {r['env_s']:.2f} s", file=file)
+    rows = summarise(res)
+    width = max(len(r["row"]) for r in rows) if rows else 10
+    print(f"\n{'row':<{width}}  {'measured':>12}  {'reference':>12}  {'target':>18}  "
+          f"{'ratio':>6}  met", file=file)
+    for r in rows:
+        ref = "-" if r["reference"] is None else f"{r['reference']:,.1f}"
+        ratio = "-" if r["ratio"] is None else f"{r['ratio']:.2f}"
+        met = "?" if r["met"] is None else ("yes" if r["met"] else "NO")
+        print(f"{r['row']:<{width}}  {r['measured']:>12,.1f}  {ref:>12}  {r['target']:>18}  "
+              f"{ratio:>6}  {met}", file=file)
+
+
+def plot_scaling(res: dict[str, Any], path: str | os.PathLike) -> None:
+    """Per-step time against N, log-log, with an N log N line through the first point."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    r = res["scaling"]
+    n = np.array(r["n"], dtype=float)
+    t = np.array(r["step_s"]) * 1e3
+    fig, ax = plt.subplots(figsize=(6, 4.2), dpi=120)
+    ax.loglog(n, t, "o-", label=f"random actions ({res['machine']['backend']})")
+    if r.get("stop_step_s"):
+        ax.loglog(n, np.array(r["stop_step_s"]) * 1e3, "s-", label="all robots STOP")
+    ref = t[0] * (n * np.log(n)) / (n[0] * np.log(n[0]))
+    ax.loglog(n, ref, "--", color="gray", label="N log N (through N = 100)")
+    ax.loglog(n, t[0] * n / n[0], ":", color="lightgray", label="N")
+    ax.set_xlabel("robots N")
+    ax.set_ylabel("time per step [ms]")
+    ax.set_title("SwarmSim.step + observations + rewards")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    from kilo_env.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png")
+    plt.close(fig)
+
+
+# =========================================================================== CLI
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``kilo-env bench``."""
+    parser.add_argument("--rows", nargs="+", choices=ROWS, default=list(ROWS),
+                        help="which rows to measure (default: all)")
+    parser.add_argument("--reps", type=int, default=5, help="repetitions per row (median)")
+    parser.add_argument("--quick", action="store_true",
+                        help="fewer steps per repetition (a smoke run, noisier)")
+    parser.add_argument("--no-peers", action="store_true", help="skip mpe2 and VMAS")
+    parser.add_argument("--json", metavar="PATH", help="write all results as JSON")
+    parser.add_argument("--plot", metavar="PATH", help="write the scaling plot (PNG)")
+    parser.add_argument("--backend", choices=("numpy", "numba"),
+                        help="the kilo_env backend (default: KILO_ENV_BACKEND or numba)")
+    parser.add_argument("--training-rollouts", type=int, default=3,
+                        help="PPO rollouts of the training row")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Measure the rows of ``args``, print the report; 0 when done (targets missed or not)."""
+    from kilo_env import _fast
+
+    if args.backend:
+        _fast.set_backend(args.backend)
+        os.environ[_fast.ENV_VAR] = args.backend  # the subprocess of the big row
+    reps = max(1, int(args.reps))
+    scale = 0.2 if args.quick else 1.0
+    res: dict[str, Any] = {"machine": machine()}
+    peers = not args.no_peers
+    if "env" in args.rows:
+        res["env"] = bench_env(reps, max(20, int(200 * scale)), peers)
+    if "vecenv" in args.rows:
+        res["vecenv"] = bench_vecenv(reps, max(10, int(50 * scale)), peers)
+    if "big" in args.rows:
+        res["big"] = bench_big(reps, max(3, int(10 * scale)))
+    if "scaling" in args.rows:
+        res["scaling"] = bench_scaling(reps, budget_s=0.3 * scale)
+    if "training" in args.rows:
+        res["training"] = bench_training(max(1, int(args.training_rollouts)))
+    res["machine"]["load_end"] = _load()
+    print_report(res)
+    if args.json:
+        from kilo_env.atomic import atomic_path
+
+        with atomic_path(args.json) as tmp, open(tmp, "w") as fh:
+            json.dump({"results": res, "summary": summarise(res)}, fh, indent=2, default=str)
+    if args.plot and "scaling" in res:
+        plot_scaling(res, args.plot)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="kilo-env bench", description=__doc__.split("\n")[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

@@ -772,7 +772,7 @@ def _step_chunk(lo, hi, actions, estimate, light, heard_count, heard_sum, sample
 
 
 @njit(cache=True)
-def _chunk_bounds(b, chunks):
+def chunk_bounds(b, chunks):
     bounds = np.empty(chunks + 1, np.int64)
     for c in range(chunks + 1):
         bounds[c] = (b * c) // chunks
@@ -823,7 +823,7 @@ def step_kernel_parallel(actions, estimate, light, heard_count, heard_sum, sampl
     new_est = np.empty((b, n))
     new_cnt = np.empty((b, n), np.int64)
     new_head = np.empty((b, n))
-    bounds = _chunk_bounds(b, chunks)
+    bounds = chunk_bounds(b, chunks)
     all_stats = np.zeros((chunks, 8), np.int64)
     cap = max(64, 8 * (b // chunks + 1) * n)
     buf_i = np.empty((chunks, cap), np.int64)
@@ -966,7 +966,7 @@ def sense_kernel_parallel(li, lj, ld, u, g, p_heard, noise_mm, min_mm, est, sig,
     """:func:`sense_kernel` with the swarms split into ``chunks`` run in parallel."""
     m_sw = heard_count.shape[0]
     offs = _link_offsets(li, m_sw, heard_count.shape[1])
-    bounds = _chunk_bounds(m_sw, chunks)
+    bounds = chunk_bounds(m_sw, chunks)
     for c in prange(chunks):
         _sense_swarms(bounds[c], bounds[c + 1], offs, li, lj, ld, u, g, p_heard, noise_mm,
                       min_mm, est, sig, heard_count, heard_sum, nb_mask, nb_dist, nb_est,
@@ -981,148 +981,3 @@ def light_kernel(vals, lnoise, sigma, light, light_prev, light_max):
             light_prev[b, k] = light[b, k]
             x = vals[b, k] + sigma * lnoise[b, k]
             light[b, k] = min(max(x, 0.0), light_max)
-
-
-# =========================================================================== observations
-
-
-@njit(cache=True)
-def _observe_swarms(lo, hi, out, light, light_prev, estimate, clock, heard_count, last_action,
-                    nb_mask, nb_dist, nb_est, nb_sig, n_motions, n_updates, n_signals,
-                    r_comm_mm, dist_max, light_max):
-    """:func:`observation_kernel` for swarms ``lo .. hi - 1``."""
-    n = out.shape[1]
-    k_max = nb_mask.shape[2]
-    nbs = 3 + n_signals
-    own = 5 + n_motions + n_updates + n_signals
-    for s in range(lo, hi):
-        c = clock[s]
-        for i in range(n):
-            o = out[s, i]
-            lt = light[s, i]
-            o[0] = lt / light_max
-            o[1] = (lt - light_prev[s, i]) / light_max
-            o[2] = estimate[s, i] / light_max
-            o[3] = c
-            o[4] = min(heard_count[s, i] / k_max, 1.0)
-            for q in range(5, own):
-                o[q] = 0.0
-            o[5 + last_action[s, i, 0]] = 1.0
-            o[5 + n_motions + last_action[s, i, 1]] = 1.0
-            o[5 + n_motions + n_updates + last_action[s, i, 2]] = 1.0
-            for q in range(k_max):
-                base = own + q * nbs
-                for t in range(nbs):
-                    o[base + t] = 0.0
-                if nb_mask[s, i, q]:
-                    o[base] = 1.0
-                    o[base + 1] = min(nb_dist[s, i, q] / r_comm_mm, dist_max)
-                    o[base + 2] = nb_est[s, i, q] / light_max
-                    o[base + 3 + nb_sig[s, i, q]] = 1.0
-
-
-@njit(cache=True)
-def observation_kernel(out, light, light_prev, estimate, clock, heard_count, last_action,
-                       nb_mask, nb_dist, nb_est, nb_sig, n_motions, n_updates, n_signals,
-                       r_comm_mm, dist_max, light_max):
-    """``observation.build_observations`` into ``out`` ``(B, N, D)`` float32 (every slot)."""
-    _observe_swarms(0, out.shape[0], out, light, light_prev, estimate, clock, heard_count,
-                    last_action, nb_mask, nb_dist, nb_est, nb_sig, n_motions, n_updates,
-                    n_signals, r_comm_mm, dist_max, light_max)
-
-
-@njit(cache=True, parallel=True)
-def observation_kernel_parallel(out, light, light_prev, estimate, clock, heard_count,
-                                last_action, nb_mask, nb_dist, nb_est, nb_sig, n_motions,
-                                n_updates, n_signals, r_comm_mm, dist_max, light_max, chunks):
-    """:func:`observation_kernel` with the swarms split into ``chunks`` run in parallel."""
-    bounds = _chunk_bounds(out.shape[0], chunks)
-    for c in prange(chunks):
-        _observe_swarms(bounds[c], bounds[c + 1], out, light, light_prev, estimate, clock,
-                        heard_count, last_action, nb_mask, nb_dist, nb_est, nb_sig, n_motions,
-                        n_updates, n_signals, r_comm_mm, dist_max, light_max)
-
-
-# =========================================================================== components, rewards
-
-
-@njit(cache=True)
-def _find(parent, x):
-    root = x
-    while parent[root] != root:
-        root = parent[root]
-    while parent[x] != root:  # path compression
-        nxt = parent[x]
-        parent[x] = root
-        x = nxt
-    return root
-
-
-@njit(cache=True)
-def component_labels(i, j, n):
-    """Union-find: each node's label is the smallest node index of its component."""
-    parent = np.arange(n)
-    for e in range(i.shape[0]):
-        a = _find(parent, i[e])
-        c = _find(parent, j[e])
-        if a < c:
-            parent[c] = a
-        elif c < a:
-            parent[a] = c
-    for x in range(n):
-        parent[x] = _find(parent, x)
-    return parent
-
-
-@njit(cache=True)
-def giant_kernel(li, lj, b, n):
-    """Whether each robot is in its swarm's largest component (ties: smallest robot index),
-    ``(B * N,)``; as ``reward.in_giant_component``."""
-    labels = component_labels(li, lj, b * n)
-    size = np.zeros(b * n, np.int64)
-    for x in range(b * n):
-        size[labels[x]] += 1
-    out = np.empty(b * n, np.bool_)
-    for s in range(b):
-        best = -1
-        first = 0
-        for k in range(s * n, (s + 1) * n):
-            sz = size[labels[k]]
-            if sz > best:  # increasing k: the first maximum has the smallest label
-                best = sz
-                first = labels[k]
-        for k in range(s * n, (s + 1) * n):
-            out[k] = labels[k] == first
-    return out
-
-
-@njit(cache=True)
-def shares_kernel(out, est, zc_est, spatial, zc_sp, z_gt, var, giant, pos, half_width,
-                  want_est, want_sp, want_lost, want_out):
-    """Every reward term's per-robot shares into ``out`` ``(8, B, N)``, in the order of
-    ``config.REWARD_TERMS`` (accuracy, trueness, precision, the spatial three, lost,
-    outside_roi), as ``reward.reward_shares``; only the wanted groups are written."""
-    b = est.shape[0]
-    n = est.shape[1]
-    nn = max(n, 1)
-    for s in range(b):
-        z = z_gt[s]
-        vv = var[s]
-        for k in range(n):
-            if want_est:
-                dev = est[s, k] - z
-                out[0, s, k] = (dev * dev / nn) / vv
-                out[1, s, k] = (dev * (zc_est[s] - z) / nn) / vv
-                dc = est[s, k] - zc_est[s]
-                out[2, s, k] = (dc * dc / nn) / vv
-            if want_sp:
-                dev = spatial[s, k] - z
-                out[3, s, k] = (dev * dev / nn) / vv
-                out[4, s, k] = (dev * (zc_sp[s] - z) / nn) / vv
-                dc = spatial[s, k] - zc_sp[s]
-                out[5, s, k] = (dc * dc / nn) / vv
-            if want_lost:
-                out[6, s, k] = 0.0 if giant[s, k] else 1.0 / n
-            if want_out:
-                outside = abs(pos[s, k, 0]) > half_width or abs(pos[s, k, 1]) > half_width
-                out[7, s, k] = 1.0 / n if outside else 0.0

@@ -12,20 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from kilo_env.atomic import atomic_write
+from kilo_env.checks import positive_int
 from kilo_env.fields import FIELD_NAMES
 
 POLICIES = ("paper", "individual", "diffusion", "random")
 
-
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -76,10 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     ev.add_argument("--out", type=Path, default=Path("out/evaluate"),
                     help="output folder (default out/evaluate)")
-    from baselines.sweep import add_sweep_arguments
+    from kilo_env.baselines.experiments.sweep import add_sweep_arguments
 
     add_sweep_arguments(ev)
-    from baselines import figures
+    from kilo_env.baselines.experiments import figures
 
     fig = sub.add_parser(
         "figures",
@@ -90,13 +81,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     figures.add_arguments(fig)
 
-    from kilo_env import bench
+    from kilo_env.benchmarks import bench
 
     bench.add_arguments(sub.add_parser(
         "bench", help="measure speed against the targets and the peers (mpe2, VMAS)"))
 
-    from training.cli import add_compare_arguments, add_train_arguments
-    from training.rllib_backend import add_rllib_arguments
+    from kilo_env.training.cli import (
+        add_compare_arguments,
+        add_rllib_arguments,
+        add_train_arguments,
+    )
 
     train = sub.add_parser("train", help="train one shared PPO policy for all robots")
     add_train_arguments(train)
@@ -146,19 +140,19 @@ def _dispatch(args: argparse.Namespace) -> int:
     if args.command == "evaluate":
         return evaluate_policy(args)
     if args.command == "figures":
-        from baselines import figures
+        from kilo_env.baselines.experiments import figures
 
         return figures.run(args)
     if args.command == "bench":
-        from kilo_env import bench
+        from kilo_env.benchmarks import bench
 
         return bench.run(args)
     if args.command == "train" and args.backend == "rllib":
-        from training.rllib_backend import run_rllib_train
+        from kilo_env.training.cli import run_rllib_train
 
         return run_rllib_train(args)
     if args.command in ("train", "compare"):
-        from training import cli as training_cli
+        from kilo_env.training import cli as training_cli
 
         return (training_cli.run_train if args.command == "train"
                 else training_cli.run_compare)(args)
@@ -168,7 +162,7 @@ def _dispatch(args: argparse.Namespace) -> int:
 def play_episode(args: argparse.Namespace):
     """One rendered episode: ``(env, frames, metrics rows, wall time [s])``."""
     import kilo_env
-    from baselines import act_dict
+    from kilo_env.baselines import act_dict
 
     env = kilo_env.parallel_env(n_robots=args.robots, field=args.field, max_cycles=args.steps,
                                 render_mode="rgb_array")
@@ -217,12 +211,12 @@ def render_episode(args: argparse.Namespace) -> int:
 
 
 def evaluate_policy(args: argparse.Namespace) -> int:
-    from baselines.harness import evaluate, write_results
+    from kilo_env.baselines.experiments.harness import evaluate, write_results
 
     env_kwargs = {"n_robots": args.robots, "field": args.field, "max_cycles": args.max_cycles}
     name = f"individual(t_sw={args.t_sw})" if args.policy == "individual" else args.policy
     t0 = time.perf_counter()
-    from baselines.sweep import sweep_options
+    from kilo_env.baselines.experiments.sweep import sweep_options
 
     sweep = sweep_options(args, args.out)
     policy_kwargs = {"t_sw": args.t_sw} if args.policy == "individual" else {}
@@ -239,7 +233,7 @@ def evaluate_policy(args: argparse.Namespace) -> int:
 
 
 def _make_policy(args: argparse.Namespace, env):
-    from baselines import make_policy
+    from kilo_env.baselines import make_policy
 
     kwargs = {"t_sw": args.t_sw} if args.policy == "individual" else {}
     return make_policy(args.policy, env=env, **kwargs)

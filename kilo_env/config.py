@@ -15,6 +15,10 @@ from typing import Any
 
 import numpy as np
 
+from kilo_env.checks import int_at_least as _int_at_least
+from kilo_env.checks import number_above as _number_above
+from kilo_env.checks import number_at_least as _number_at_least
+from kilo_env.checks import number_in as _number_in
 from kilo_env.fields import Field, make_field
 
 REWARD_MODES = ("shared", "local")
@@ -212,29 +216,3 @@ def _field_or_error(value: Any) -> Field:
     raise ValueError(
         f"field must be a field name, a Field, an array or a callable, got {type(value).__name__}"
     )
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
-        value, bool
-    )
-
-
-def _int_at_least(name: str, value: Any, low: int) -> None:
-    if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-
-
-def _number_above(name: str, value: Any, low: float) -> None:
-    if not _is_number(value) or not math.isfinite(value) or value <= low:
-        raise ValueError(f"{name} must be a finite number > {low:g}, got {value!r}")
-
-
-def _number_at_least(name: str, value: Any, low: float) -> None:
-    if not _is_number(value) or not math.isfinite(value) or value < low:
-        raise ValueError(f"{name} must be a finite number >= {low:g}, got {value!r}")
-
-
-def _number_in(name: str, value: Any, low: float, high: float) -> None:
-    if not _is_number(value) or not math.isfinite(value) or not low <= value <= high:
-        raise ValueError(f"{name} must be a number in [{low:g}, {high:g}], got {value!r}")

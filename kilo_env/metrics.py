@@ -17,6 +17,7 @@ import networkx as nx
 import numpy as np
 
 from kilo_env import _fast
+from kilo_env._fast import njit
 
 __all__ = [
     "averaging_matrix",
@@ -242,7 +243,7 @@ def connected_component_labels(i, j, n: int) -> np.ndarray:
         return parent
     if (_fast.get_backend() == "numba" and i.size == j.size
             and min(i.min(), j.min()) >= 0 and max(i.max(), j.max()) < n):
-        return _fast.component_labels(i, j, n)  # union-find, the same labels
+        return union_find_labels(i, j, n)  # union-find, the same labels
     while True:
         pi, pj = parent[i], parent[j]
         differ = pi != pj
@@ -340,3 +341,32 @@ def time_to_threshold(times, series, threshold: float) -> float:
     above = np.flatnonzero(~below)
     k = 0 if above.size == 0 else above[-1] + 1
     return float(t[k])
+
+
+# ---------------------------------------------------------------------- compiled (numba)
+@njit(cache=True)
+def _find(parent, x):
+    root = x
+    while parent[root] != root:
+        root = parent[root]
+    while parent[x] != root:  # path compression
+        nxt = parent[x]
+        parent[x] = root
+        x = nxt
+    return root
+
+
+@njit(cache=True)
+def union_find_labels(i, j, n):
+    """Union-find: each node's label is the smallest node index of its component."""
+    parent = np.arange(n)
+    for e in range(i.shape[0]):
+        a = _find(parent, i[e])
+        c = _find(parent, j[e])
+        if a < c:
+            parent[c] = a
+        elif c < a:
+            parent[a] = c
+    for x in range(n):
+        parent[x] = _find(parent, x)
+    return parent

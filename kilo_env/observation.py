@@ -29,6 +29,7 @@ import numpy as np
 from gymnasium import spaces
 
 from kilo_env import _fast
+from kilo_env._fast import njit, prange
 from kilo_env.actions import N_MOTIONS, N_UPDATES
 from kilo_env.core import SwarmSim
 from kilo_env.fields import LIGHT_MAX
@@ -89,9 +90,9 @@ def build_observations(sim: SwarmSim, layout: ObservationLayout, horizon_s: floa
                 N_MOTIONS, N_UPDATES, s, sim.config.r_comm_m * 1000.0, DIST_MAX, LIGHT_MAX)
         threads = min(_fast.get_threads(), b)
         if threads < 2:
-            _fast.observation_kernel(*args)
+            observation_kernel(*args)
         else:
-            _fast.observation_kernel_parallel(*args, threads)
+            observation_kernel_parallel(*args, threads)
         return out
     out = np.zeros((b, n, layout.size), dtype=np.float32)
     out[..., 0] = sim.light / LIGHT_MAX
@@ -119,3 +120,63 @@ def _one_hot_into(dst: np.ndarray, index: np.ndarray, where: np.ndarray | None =
     if where is not None:
         hot &= where[..., None]
     dst[hot] = 1.0
+
+
+# ---------------------------------------------------------------------- compiled (numba)
+
+
+@njit(cache=True)
+def _observe_swarms(lo, hi, out, light, light_prev, estimate, clock, heard_count, last_action,
+                    nb_mask, nb_dist, nb_est, nb_sig, n_motions, n_updates, n_signals,
+                    r_comm_mm, dist_max, light_max):
+    """:func:`observation_kernel` for swarms ``lo .. hi - 1``."""
+    n = out.shape[1]
+    k_max = nb_mask.shape[2]
+    nbs = 3 + n_signals
+    own = 5 + n_motions + n_updates + n_signals
+    for s in range(lo, hi):
+        c = clock[s]
+        for i in range(n):
+            o = out[s, i]
+            lt = light[s, i]
+            o[0] = lt / light_max
+            o[1] = (lt - light_prev[s, i]) / light_max
+            o[2] = estimate[s, i] / light_max
+            o[3] = c
+            o[4] = min(heard_count[s, i] / k_max, 1.0)
+            for q in range(5, own):
+                o[q] = 0.0
+            o[5 + last_action[s, i, 0]] = 1.0
+            o[5 + n_motions + last_action[s, i, 1]] = 1.0
+            o[5 + n_motions + n_updates + last_action[s, i, 2]] = 1.0
+            for q in range(k_max):
+                base = own + q * nbs
+                for t in range(nbs):
+                    o[base + t] = 0.0
+                if nb_mask[s, i, q]:
+                    o[base] = 1.0
+                    o[base + 1] = min(nb_dist[s, i, q] / r_comm_mm, dist_max)
+                    o[base + 2] = nb_est[s, i, q] / light_max
+                    o[base + 3 + nb_sig[s, i, q]] = 1.0
+
+
+@njit(cache=True)
+def observation_kernel(out, light, light_prev, estimate, clock, heard_count, last_action,
+                       nb_mask, nb_dist, nb_est, nb_sig, n_motions, n_updates, n_signals,
+                       r_comm_mm, dist_max, light_max):
+    """``observation.build_observations`` into ``out`` ``(B, N, D)`` float32 (every slot)."""
+    _observe_swarms(0, out.shape[0], out, light, light_prev, estimate, clock, heard_count,
+                    last_action, nb_mask, nb_dist, nb_est, nb_sig, n_motions, n_updates,
+                    n_signals, r_comm_mm, dist_max, light_max)
+
+
+@njit(cache=True, parallel=True)
+def observation_kernel_parallel(out, light, light_prev, estimate, clock, heard_count,
+                                last_action, nb_mask, nb_dist, nb_est, nb_sig, n_motions,
+                                n_updates, n_signals, r_comm_mm, dist_max, light_max, chunks):
+    """:func:`observation_kernel` with the swarms split into ``chunks`` run in parallel."""
+    bounds = _fast.chunk_bounds(out.shape[0], chunks)
+    for c in prange(chunks):
+        _observe_swarms(bounds[c], bounds[c + 1], out, light, light_prev, estimate, clock,
+                        heard_count, last_action, nb_mask, nb_dist, nb_est, nb_sig, n_motions,
+                        n_updates, n_signals, r_comm_mm, dist_max, light_max)

@@ -22,10 +22,10 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from kilo_env import _fast
+from kilo_env._fast import njit
 from kilo_env.config import REWARD_TERMS
 from kilo_env.core import SwarmSim
-from kilo_env.metrics import connected_component_labels, error_shares
+from kilo_env.metrics import connected_component_labels, error_shares, union_find_labels
 
 
 def reward_shares(sim: SwarmSim, terms: tuple[str, ...] = REWARD_TERMS) -> dict[str, np.ndarray]:
@@ -77,7 +77,7 @@ def _shares_numba(sim: SwarmSim, terms: tuple[str, ...], z_gt: np.ndarray,
     zc_sp = spatial.mean(axis=-1) if want_sp and n else np.zeros(b)
     giant = in_giant_component(sim) if want_lost else np.zeros((b, n), dtype=bool)
     out = np.empty((len(REWARD_TERMS), b, n))
-    _fast.shares_kernel(out, est, zc_est, spatial, zc_sp, np.asarray(z_gt, dtype=np.float64),
+    shares_kernel(out, est, zc_est, spatial, zc_sp, np.asarray(z_gt, dtype=np.float64),
                         np.asarray(var, dtype=np.float64).reshape(b), giant, sim.pos,
                         float(sim.field.roi_half_width_m), want_est, want_sp, want_lost,
                         "outside_roi" in terms)
@@ -96,7 +96,7 @@ def in_giant_component(sim: SwarmSim) -> np.ndarray:
     b, n = sim.n_swarms, sim.n_robots
     if sim.backend == "numba":
         links = sim.links
-        return _fast.giant_kernel(np.asarray(links.i, dtype=np.int64),
+        return giant_kernel(np.asarray(links.i, dtype=np.int64),
                                   np.asarray(links.j, dtype=np.int64), b, n).reshape(b, n)
     labels = connected_component_labels(sim.links.i, sim.links.j, b * n)
     sizes = np.bincount(labels, minlength=b * n)[labels].reshape(b, n)
@@ -118,3 +118,60 @@ def combine(shares: Mapping[str, np.ndarray], weights: Mapping[str, float]) -> n
         first = next(iter(shares.values()))
         return np.zeros_like(first)
     return total
+
+
+# ---------------------------------------------------------------------- compiled (numba)
+
+
+@njit(cache=True)
+def giant_kernel(li, lj, b, n):
+    """Whether each robot is in its swarm's largest component (ties: smallest robot index),
+    ``(B * N,)``; as ``reward.in_giant_component``."""
+    labels = union_find_labels(li, lj, b * n)
+    size = np.zeros(b * n, np.int64)
+    for x in range(b * n):
+        size[labels[x]] += 1
+    out = np.empty(b * n, np.bool_)
+    for s in range(b):
+        best = -1
+        first = 0
+        for k in range(s * n, (s + 1) * n):
+            sz = size[labels[k]]
+            if sz > best:  # increasing k: the first maximum has the smallest label
+                best = sz
+                first = labels[k]
+        for k in range(s * n, (s + 1) * n):
+            out[k] = labels[k] == first
+    return out
+
+
+@njit(cache=True)
+def shares_kernel(out, est, zc_est, spatial, zc_sp, z_gt, var, giant, pos, half_width,
+                  want_est, want_sp, want_lost, want_out):
+    """Every reward term's per-robot shares into ``out`` ``(8, B, N)``, in the order of
+    ``config.REWARD_TERMS`` (accuracy, trueness, precision, the spatial three, lost,
+    outside_roi), as ``reward.reward_shares``; only the wanted groups are written."""
+    b = est.shape[0]
+    n = est.shape[1]
+    nn = max(n, 1)
+    for s in range(b):
+        z = z_gt[s]
+        vv = var[s]
+        for k in range(n):
+            if want_est:
+                dev = est[s, k] - z
+                out[0, s, k] = (dev * dev / nn) / vv
+                out[1, s, k] = (dev * (zc_est[s] - z) / nn) / vv
+                dc = est[s, k] - zc_est[s]
+                out[2, s, k] = (dc * dc / nn) / vv
+            if want_sp:
+                dev = spatial[s, k] - z
+                out[3, s, k] = (dev * dev / nn) / vv
+                out[4, s, k] = (dev * (zc_sp[s] - z) / nn) / vv
+                dc = spatial[s, k] - zc_sp[s]
+                out[5, s, k] = (dc * dc / nn) / vv
+            if want_lost:
+                out[6, s, k] = 0.0 if giant[s, k] else 1.0 / n
+            if want_out:
+                outside = abs(pos[s, k, 0]) > half_width or abs(pos[s, k, 1]) > half_width
+                out[7, s, k] = 1.0 / n if outside else 0.0

@@ -334,7 +334,7 @@ def test_ten_thousand_robots_never_build_n_by_n(backend, monkeypatch):
 def test_bench_arguments_and_summary_without_timing():
     import argparse
 
-    from kilo_env import bench
+    from kilo_env.benchmarks import bench
 
     parser = argparse.ArgumentParser()
     bench.add_arguments(parser)

@@ -5,7 +5,7 @@
     train = sub.add_parser("train", ...); add_train_arguments(train)      -> run_train(args)
     comp = sub.add_parser("compare", ...); add_compare_arguments(comp)    -> run_compare(args)
 
-Both also run stand-alone: ``python -m training.cli train ...``.
+Both also run stand-alone: ``python -m kilo_env.training.cli train ...``.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from kilo_env.cli import positive_int
+from kilo_env.checks import positive_int
 from kilo_env.fields import FIELD_NAMES
 
 
@@ -52,9 +52,9 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
 
 def config_from_args(args: argparse.Namespace):
     """The TrainConfig of ``args`` (resume: the run's saved config plus explicit flags)."""
-    from training.checkpoint import CONFIG_FILE
-    from training.config import TrainConfig
-    from training.recipe import recipe
+    from kilo_env.training.checkpoint import CONFIG_FILE
+    from kilo_env.training.config import TrainConfig
+    from kilo_env.training.recipe import recipe
 
     if args.resume:
         if args.config is not None:
@@ -94,7 +94,7 @@ def _slots_for(sizes: Sequence[int], wanted: int) -> int:
 
 
 def run_train(args: argparse.Namespace) -> int:
-    from training.train import TrainingInterrupted, train
+    from kilo_env.training.train import TrainingInterrupted, train
 
     try:
         config = config_from_args(args)
@@ -122,6 +122,50 @@ def run_training(start, interrupted: type[BaseException], out, done: str) -> int
     return 0
 
 
+# ---------------------------------------------------------------------------------- rllib
+def add_rllib_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """``--backend {sb3,rllib}``, ``--env-runners`` and ``--address`` for ``kilo-env train``
+    (next to :func:`kilo_env.training.cli.add_train_arguments`)."""
+    group = parser.add_argument_group("backend", "which library trains (docs/SCALING.md)")
+    group.add_argument("--backend", choices=("sb3", "rllib"), default="sb3",
+                       help="sb3: stable-baselines3 in this process (default); rllib: Ray "
+                       "RLlib's PPO (pip install -e '.[scale]')")
+    group.add_argument("--env-runners", type=int, default=0,
+                       help="rllib: remote env runners sampling in parallel (default 0: "
+                       "sample in this process)")
+    group.add_argument("--address", default=None,
+                       help="rllib: Ray cluster address, e.g. auto or HEAD_IP:6379 "
+                       "(default: a local Ray)")
+    return parser
+
+
+def run_rllib_train(args: argparse.Namespace) -> int:
+    """``kilo-env train --backend rllib``: the same flags and config as the SB3 path."""
+    from kilo_env.training.rllib_backend import TrainingInterruptedRLlib, train_rllib
+
+    try:
+        import ray  # noqa: F401
+        import ray.rllib  # noqa: F401
+    except ImportError:
+        print("kilo-env train: error: --backend rllib needs Ray RLlib: pip install -e "
+              "'.[training,scale]'", file=sys.stderr)
+        return 2
+    env_runners = getattr(args, "env_runners", 0) or 0
+    if env_runners < 0:
+        print("kilo-env train: error: --env-runners must be >= 0", file=sys.stderr)
+        return 2
+    try:
+        config = config_from_args(args)
+    except (ValueError, TypeError, OSError) as err:
+        print(f"kilo-env train: error: {err}", file=sys.stderr)
+        return 2
+    return run_training(
+        lambda: train_rllib(config, args.out, resume=args.resume, progress=not args.no_progress,
+                            env_runners=env_runners, address=getattr(args, "address", None)),
+        TrainingInterruptedRLlib, args.out,
+        f"trained {config.total_steps} agent-steps with RLlib")
+
+
 # ---------------------------------------------------------------------------------- compare
 def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.description = (
@@ -147,7 +191,7 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
 
 
 def run_compare(args: argparse.Namespace) -> int:
-    from training import compare
+    from kilo_env.training import compare
 
     env_kwargs = {"n_robots": args.robots, "field": args.field, "max_cycles": args.max_cycles}
     try:
@@ -169,7 +213,7 @@ def run_compare(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m training.cli")
+    parser = argparse.ArgumentParser(prog="python -m kilo_env.training.cli")
     sub = parser.add_subparsers(dest="command", required=True)
     add_train_arguments(sub.add_parser("train", help="train shared-policy PPO"))
     add_compare_arguments(sub.add_parser("compare", help="compare policies"))

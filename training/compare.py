@@ -1,6 +1,7 @@
 """``kilo-env compare``: the scripted baselines and trained PPO models on the same episodes.
 
-Every policy runs through :func:`baselines.harness.evaluate` with the same env keywords,
+Every policy runs through :func:`kilo_env.baselines.experiments.harness.evaluate` with the
+same env keywords,
 episode count and seed, so episode ``k`` starts from the same swarm for every policy. The
 output (all written atomically):
 
@@ -21,8 +22,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from kilo_env.baselines.experiments.harness import Evaluation, evaluate, write_results
 
-from baselines.harness import Evaluation, evaluate, write_results
 from kilo_env.atomic import atomic_path, atomic_write
 
 COLUMNS = (
@@ -49,7 +50,7 @@ class Entry:
 
 def default_entries(t_sw: int = 80, ppo: Sequence[str] = ()) -> list[Entry]:
     """paper, individual(t_sw), diffusion, random, then one entry per PPO model path."""
-    from baselines import make_policy
+    from kilo_env.baselines import make_policy
 
     entries = [
         Entry("paper", lambda env: make_policy("paper", env=env)),

@@ -4,11 +4,11 @@ VecNormalize, and the observation transform that the deployed policy repeats."""
 from __future__ import annotations
 
 import numpy as np
+from kilo_env.training.config import TrainConfig
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
 
 from kilo_env.observation import ObservationLayout
 from kilo_env.vec_env import KiloVecEnv
-from training.config import TrainConfig
 
 CLOCK_SLOT = 3
 """Index of the clock in the observation vector (see kilo_env.observation)."""

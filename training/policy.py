@@ -1,4 +1,4 @@
-"""A trained shared PPO model behind the baselines :class:`~baselines.policy.Policy` protocol.
+"""A trained shared PPO model behind the :class:`~kilo_env.baselines.policy.Policy` protocol.
 
 ``PPOPolicy(path)`` loads ``model.zip`` with its VecNormalize statistics and run config, and
 acts for every robot from that robot's observation row (deterministic: the most likely
@@ -19,12 +19,17 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from kilo_env.baselines.policy import check_observations
+from kilo_env.training.checkpoint import (
+    CONFIG_FILE,
+    MODEL_FILE,
+    NORMALIZE_FILE,
+    load_normalize_stats,
+)
+from kilo_env.training.config import TrainConfig
+from kilo_env.training.envs import transform_observations
 
-from baselines.policy import check_observations
 from kilo_env.observation import ObservationLayout
-from training.checkpoint import CONFIG_FILE, MODEL_FILE, NORMALIZE_FILE, load_normalize_stats
-from training.config import TrainConfig
-from training.envs import transform_observations
 
 __all__ = ["PPOPolicy", "resolve_run_files"]
 
@@ -110,7 +115,7 @@ class PPOPolicy(SavedPolicy):
         if layout is not None and layout.size != self.obs_dim:
             raise ValueError(f"the model at {model_path} takes {self.obs_dim} observation "
                              f"values, the env gives {layout.size} (n_signals / "
-                             "max_neighbours differ from training)")
+                             "max_neighbours differ from kilo_env.training)")
         self.layout = layout
         self.horizon_s = horizon_s
         self.deterministic = bool(deterministic)

@@ -22,7 +22,7 @@ Design (docs/TRAINING.md has the measurements behind it):
 
 from __future__ import annotations
 
-from training.config import PPOSettings, Stage, TrainConfig
+from kilo_env.training.config import PPOSettings, Stage, TrainConfig
 
 RECIPE_WEIGHTS = {"spatial_accuracy": 1.0, "accuracy": 1.0, "lost": 5.0}
 

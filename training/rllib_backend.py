@@ -1,22 +1,23 @@
 """Shared-policy PPO with Ray RLlib (``kilo-env train --backend rllib``): the same run as
-:mod:`training.train` (SB3), on RLlib's distributed sampling.
+:mod:`kilo_env.training.train` (SB3), on RLlib's distributed sampling.
 
-The same :class:`~training.config.TrainConfig` describes the run: env keywords, curriculum
+The same :class:`~kilo_env.training.config.TrainConfig` describes the run: env keywords, curriculum
 (swarm size and episode length per stage), PPO settings, clock mode, reward scaling and
 shared reward terms, observation / return normalisation, checkpoint interval, seed. What
 RLlib does with it:
 
-- **env**: every RLlib env is a :class:`training.rllib_env.KiloRLlibEnv`, a
+- **env**: every RLlib env is a :class:`kilo_env.training.rllib_env.KiloRLlibEnv`, a
   ``ray.rllib.env.wrappers.pettingzoo_env.ParallelPettingZooEnv`` around
-  :class:`training.rllib_env.TrainingView` (the kilo_env ParallelEnv with the SB3 path's
+  :class:`kilo_env.training.rllib_env.TrainingView` (the kilo_env ParallelEnv with the SB3 path's
   observation transform, reward scale and shared terms, see
-  :class:`training.envs.PolicyView`). Every robot maps to one RLModule, ``"shared"``; an env
+  :class:`~kilo_env.training.envs.PolicyView`). Every robot maps to one RLModule, ``"shared"``; an
+  env
   runner steps ``n_slots // n_robots`` swarms (of the last stage) as a vector env, batches
   count agent-steps, so a rollout is ``n_slots * ppo.n_steps`` samples as in the SB3 path,
   and a stage switch rebuilds the envs.
-- **normalisation**: observations by :class:`training.rllib_env.SharedObsFilter` (RLlib's
+- **normalisation**: observations by :class:`kilo_env.training.rllib_env.SharedObsFilter` (RLlib's
   MeanStdFilter with one running mean/std for all robots, kept in every checkpoint and
-  applied by :class:`training.rllib_policy.RLlibPolicy`); returns by a running estimate per
+  applied by :class:`kilo_env.training.rllib_policy.RLlibPolicy`); returns by a running estimate per
   env, as VecNormalize does (training only).
 - **PPO**: ``ppo.*`` map to RLlib's names (lr, gamma, lambda, clip, entropy and value
   coefficients, global-norm gradient clipping, minibatch size, epochs, an MLP of
@@ -40,7 +41,6 @@ training is not bit-reproducible (sampling is asynchronous across env runners).
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import shutil
@@ -51,8 +51,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from training.config import TrainConfig, save_for_run
+from kilo_env.training.config import TrainConfig, save_for_run
 
 ENV_NAME = "kilo_env_rllib"
 MODULE_ID = "shared"
@@ -60,17 +59,15 @@ FINAL_DIR = "rllib"
 CHECKPOINT_PREFIX = "rllib_"
 KEEP_CHECKPOINTS = 3
 
-__all__ = ["TrainingInterruptedRLlib", "add_rllib_arguments", "build_algorithm_config",
-           "run_rllib_train", "train_rllib"]
+__all__ = ["TrainingInterruptedRLlib", "build_algorithm_config", "train_rllib"]
 
 
 # --------------------------------------------------------------------------------- config
 def build_algorithm_config(config: TrainConfig, env_runners: int = 0, stage: int = 0):
     """The RLlib ``PPOConfig`` of a run (see the module docstring for the mapping)."""
+    from kilo_env.training.rllib_env import EpisodeMetrics, KiloRLlibEnv, obs_filter_connector
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.tune.registry import register_env
-
-    from training.rllib_env import EpisodeMetrics, KiloRLlibEnv, obs_filter_connector
 
     register_env(ENV_NAME, KiloRLlibEnv)
     p = config.ppo
@@ -155,7 +152,7 @@ def _iteration_steps(result: dict[str, Any]) -> int:
 
 
 def _write_checkpoint(run_dir: Path, algo: Any, steps: int, stage: int, wall: float) -> Path:
-    from training.checkpoint import CHECKPOINT_DIR, LATEST_FILE, write_json
+    from kilo_env.training.checkpoint import CHECKPOINT_DIR, LATEST_FILE, write_json
 
     ckpt = run_dir / CHECKPOINT_DIR
     name = f"{CHECKPOINT_PREFIX}{steps:010d}"
@@ -175,7 +172,7 @@ def _write_checkpoint(run_dir: Path, algo: Any, steps: int, stage: int, wall: fl
 
 
 def _read_latest(run_dir: Path) -> dict[str, Any] | None:
-    from training.checkpoint import CHECKPOINT_DIR, LATEST_FILE
+    from kilo_env.training.checkpoint import CHECKPOINT_DIR, LATEST_FILE
 
     path = run_dir / CHECKPOINT_DIR / LATEST_FILE
     if not path.is_file():
@@ -229,11 +226,10 @@ def train_rllib(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     initialised in this process, or a new local one). Raises
     :class:`TrainingInterruptedRLlib` after checkpointing on Ctrl-C / SIGTERM."""
     import torch
+    from kilo_env.training.callbacks import WallClock
+    from kilo_env.training.checkpoint import CHECKPOINT_DIR, CONFIG_FILE, SUMMARY_FILE, write_json
     from stable_baselines3.common.logger import configure
     from tqdm import tqdm
-
-    from training.callbacks import WallClock
-    from training.checkpoint import CHECKPOINT_DIR, CONFIG_FILE, SUMMARY_FILE, write_json
 
     run_dir = Path(out_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -308,47 +304,3 @@ def train_rllib(config: TrainConfig, out_dir: str | Path, resume: bool = False,
         bar.close()
         logger.close()
         algo.stop()
-
-
-# ---------------------------------------------------------------------------------- CLI
-def add_rllib_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """``--backend {sb3,rllib}``, ``--env-runners`` and ``--address`` for ``kilo-env train``
-    (next to :func:`training.cli.add_train_arguments`)."""
-    group = parser.add_argument_group("backend", "which library trains (docs/SCALING.md)")
-    group.add_argument("--backend", choices=("sb3", "rllib"), default="sb3",
-                       help="sb3: stable-baselines3 in this process (default); rllib: Ray "
-                       "RLlib's PPO (pip install -e '.[scale]')")
-    group.add_argument("--env-runners", type=int, default=0,
-                       help="rllib: remote env runners sampling in parallel (default 0: "
-                       "sample in this process)")
-    group.add_argument("--address", default=None,
-                       help="rllib: Ray cluster address, e.g. auto or HEAD_IP:6379 "
-                       "(default: a local Ray)")
-    return parser
-
-
-def run_rllib_train(args: argparse.Namespace) -> int:
-    """``kilo-env train --backend rllib``: the same flags and config as the SB3 path."""
-    from training.cli import config_from_args, run_training
-
-    try:
-        import ray  # noqa: F401
-        import ray.rllib  # noqa: F401
-    except ImportError:
-        print("kilo-env train: error: --backend rllib needs Ray RLlib: pip install -e "
-              "'.[training,scale]'", file=sys.stderr)
-        return 2
-    env_runners = getattr(args, "env_runners", 0) or 0
-    if env_runners < 0:
-        print("kilo-env train: error: --env-runners must be >= 0", file=sys.stderr)
-        return 2
-    try:
-        config = config_from_args(args)
-    except (ValueError, TypeError, OSError) as err:
-        print(f"kilo-env train: error: {err}", file=sys.stderr)
-        return 2
-    return run_training(
-        lambda: train_rllib(config, args.out, resume=args.resume, progress=not args.no_progress,
-                            env_runners=env_runners, address=getattr(args, "address", None)),
-        TrainingInterruptedRLlib, args.out,
-        f"trained {config.total_steps} agent-steps with RLlib")

@@ -10,13 +10,12 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from kilo_env.training.config import TrainConfig
 from pettingzoo.utils import BaseParallelWrapper
 from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.connectors.env_to_module.mean_std_filter import MeanStdFilter
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 from ray.rllib.utils.filter import MeanStdFilter as _RunningFilter
-
-from training.config import TrainConfig
 
 __all__ = ["EpisodeMetrics", "KiloRLlibEnv", "SharedObsFilter", "TrainingView",
            "obs_filter_connector"]
@@ -24,8 +23,8 @@ __all__ = ["EpisodeMetrics", "KiloRLlibEnv", "SharedObsFilter", "TrainingView",
 
 class TrainingView(BaseParallelWrapper):
     """The kilo_env ParallelEnv as the policy trains on it, as the SB3 path's
-    :class:`training.envs.PolicyView`: observations through
-    :func:`training.envs.transform_observations`; rewards times the swarm size (local
+    :class:`kilo_env.training.envs.PolicyView`: observations through
+    :func:`kilo_env.training.envs.transform_observations`; rewards times the swarm size (local
     rewards with ``reward_scale_by_n``) minus the shared terms (``w * swarm value`` per term
     of ``shared_reward_weights``), with ``norm_reward`` divided by a running estimate of the
     discounted return's standard deviation (VecNormalize's rule, this env's statistics).
@@ -45,7 +44,7 @@ class TrainingView(BaseParallelWrapper):
         self._ret_mean, self._ret_var, self._ret_count = 0.0, 1.0, 1e-4
 
     def _view(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        from training.envs import transform_observations
+        from kilo_env.training.envs import transform_observations
 
         if not obs:
             return obs
@@ -132,7 +131,7 @@ class SharedObsFilter(MeanStdFilter):
     """RLlib's MeanStdFilter connector with one running mean / std for every robot (RLlib's
     own keeps one per agent ID, which breaks when the swarm size changes). Its statistics
     are synchronised across env runners and saved in every checkpoint, and
-    :class:`training.rllib_policy.RLlibPolicy` applies them when it acts."""
+    :class:`kilo_env.training.rllib_policy.RLlibPolicy` applies them when it acts."""
 
     KEY = "shared"
 
@@ -178,7 +177,7 @@ class EpisodeMetrics(RLlibCallback):
     def on_episode_end(self, *, episode: Any, env_runner: Any = None,
                        metrics_logger: Any = None, env: Any = None, env_index: int = 0,
                        rl_module: Any = None, **kwargs: Any) -> None:
-        from training.callbacks import LOGGED_METRICS
+        from kilo_env.training.callbacks import LOGGED_METRICS
 
         if metrics_logger is None or env is None:
             return

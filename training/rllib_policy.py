@@ -1,8 +1,8 @@
 """A policy trained with ``kilo-env train --backend rllib`` behind the baselines
-:class:`~baselines.policy.Policy` protocol.
+:class:`~kilo_env.baselines.policy.Policy` protocol.
 
 ``RLlibPolicy(path)`` loads the shared RLModule of an RLlib checkpoint, the observation
-statistics of its :class:`~training.rllib_env.SharedObsFilter` and the run's
+statistics of its :class:`~kilo_env.training.rllib_env.SharedObsFilter` and the run's
 ``config.json``, and acts for every robot from that robot's observation row after the same
 observation transform as in training (clock mode, normalisation); deterministic by default
 (the most likely value of each MultiDiscrete component). So it runs through the same harness
@@ -20,10 +20,10 @@ import os
 from pathlib import Path
 
 import numpy as np
+from kilo_env.baselines.policy import check_observations
+from kilo_env.training.policy import SavedPolicy, check_n_agents
 
-from baselines.policy import check_observations
 from kilo_env.observation import ObservationLayout
-from training.policy import SavedPolicy, check_n_agents
 
 __all__ = ["RLlibPolicy", "resolve_rllib_checkpoint"]
 
@@ -33,8 +33,8 @@ _MARKER = "rllib_checkpoint.json"
 def resolve_rllib_checkpoint(path: str | os.PathLike) -> tuple[Path, Path | None]:
     """``(checkpoint folder, config.json or None)`` for a run directory (its final
     ``rllib/`` checkpoint, else its newest numbered one) or an RLlib checkpoint folder."""
-    from training.checkpoint import CHECKPOINT_DIR, CONFIG_FILE, LATEST_FILE
-    from training.rllib_backend import FINAL_DIR
+    from kilo_env.training.checkpoint import CHECKPOINT_DIR, CONFIG_FILE, LATEST_FILE
+    from kilo_env.training.rllib_backend import FINAL_DIR
 
     path = Path(path)
     ckpt = None
@@ -73,12 +73,11 @@ class RLlibPolicy(SavedPolicy):
                  horizon_s: float | None = None, deterministic: bool = True,
                  torch_threads: int | None = 1):
         import torch
+        from kilo_env.training.config import TrainConfig
+        from kilo_env.training.rllib_backend import MODULE_ID
+        from kilo_env.training.rllib_env import SharedObsFilter
         from ray.rllib.connectors.env_to_module import EnvToModulePipeline
         from ray.rllib.core.rl_module.rl_module import RLModule
-
-        from training.config import TrainConfig
-        from training.rllib_backend import MODULE_ID
-        from training.rllib_env import SharedObsFilter
 
         if torch_threads is not None:
             torch.set_num_threads(int(torch_threads))
@@ -99,7 +98,7 @@ class RLlibPolicy(SavedPolicy):
         if layout is not None and layout.size != self.obs_dim:
             raise ValueError(f"the RLlib policy at {ckpt} takes {self.obs_dim} observation "
                              f"values, the env gives {layout.size} (n_signals / "
-                             "max_neighbours differ from training)")
+                             "max_neighbours differ from kilo_env.training)")
         if layout is not None and int(self.nvec[-1]) != layout.n_signals:
             raise ValueError(f"the RLlib policy at {ckpt} emits {self.nvec[-1]} signals, the "
                              f"env has {layout.n_signals}")

@@ -4,7 +4,8 @@ The loop, CleanRL-style in plain sight:
 
 1. fix the seeds and torch's thread count; save ``DIR/config.json``;
 2. for every curriculum stage (swarm size, episode length) build its env
-   (:func:`training.envs.make_stage_env`, VecNormalize statistics carried over) and let SB3's
+   (:func:`~kilo_env.training.envs.make_stage_env`, VecNormalize statistics carried over) and
+   let SB3's
    PPO learn until the stage's share of the agent-steps is done;
 3. checkpoint every ``checkpoint_every`` agent-steps, at the end of every stage and on
    Ctrl-C / SIGTERM; ``resume=True`` continues from the newest checkpoint;
@@ -27,19 +28,13 @@ from typing import Any
 
 import numpy as np
 import torch
-from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-from stable_baselines3.common.logger import Logger, configure
-from stable_baselines3.common.utils import set_random_seed
-from stable_baselines3.common.vec_env import VecNormalize
-
-from training.callbacks import (
+from kilo_env.training.callbacks import (
     CheckpointCallback,
     EpisodeMetricsCallback,
     ProgressBarCallback,
     WallClock,
 )
-from training.checkpoint import (
+from kilo_env.training.checkpoint import (
     CONFIG_FILE,
     MODEL_FILE,
     NORMALIZE_FILE,
@@ -51,8 +46,13 @@ from training.checkpoint import (
     write_checkpoint,
     write_json,
 )
-from training.config import TrainConfig, save_for_run
-from training.envs import make_stage_env
+from kilo_env.training.config import TrainConfig, save_for_run
+from kilo_env.training.envs import make_stage_env
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.logger import Logger, configure
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import VecNormalize
 
 
 class TrainingInterrupted(Exception):

@@ -7,9 +7,7 @@ import copy
 
 import numpy as np
 import pytest
-
-import kilo_env
-from baselines import (
+from kilo_env.baselines import (
     POLICY_NAMES,
     DiffusionController,
     IndividualController,
@@ -22,6 +20,8 @@ from baselines import (
     run_episode,
     stack_observations,
 )
+
+import kilo_env
 from kilo_env.actions import Motion, Update
 
 VARIANTS = [

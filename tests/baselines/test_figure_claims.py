@@ -18,9 +18,8 @@ from __future__ import annotations
 from functools import cache
 
 import numpy as np
-
-from baselines import experiments as ex
-from baselines.paper import Phase
+from kilo_env.baselines.experiments import studies as ex
+from kilo_env.baselines.paper import Phase
 
 RUNS = 3
 STEPS = 1000

@@ -1,4 +1,4 @@
-"""``kilo-env figures`` (baselines.figures): files, atomic writes, selection, seeding, errors."""
+"""``kilo-env figures`` (experiments.figures): files, atomic writes, selection, seeding, errors."""
 
 from __future__ import annotations
 
@@ -10,9 +10,8 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
+from kilo_env.baselines.experiments import figures  # noqa: E402
 from PIL import Image  # noqa: E402
-
-from baselines import figures  # noqa: E402
 
 FILES = {
     3: ["fig3_dispersion.csv", "fig3_final_network.csv", "fig3_dispersion.png"],

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from kilo_env.baselines import PaperController, PaperParams, Phase, Signal
+from kilo_env.baselines.motion import CBPT, CBPTParams
 
-from baselines import PaperController, PaperParams, Phase, Signal
-from baselines.motion import CBPT, CBPTParams
 from kilo_env.actions import Motion, Update
 
 M, U, S = 0, 1, 2  # action columns

@@ -1,4 +1,4 @@
-"""Sweeps on a pool of workers (baselines.sweep): the same results bit for bit for every
+"""Sweeps on a pool of workers (experiments.sweep): the same results bit for bit for every
 backend and worker count, resume from the episode cache, the command-line options."""
 
 from __future__ import annotations
@@ -9,11 +9,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
-
-from baselines import experiments as ex
-from baselines import make_policy
-from baselines.harness import evaluate
-from baselines.sweep import (
+from kilo_env.baselines import make_policy
+from kilo_env.baselines.experiments import studies as ex
+from kilo_env.baselines.experiments.harness import evaluate
+from kilo_env.baselines.experiments.sweep import (
     CACHE_DIR_NAME,
     EpisodeTask,
     add_sweep_arguments,
@@ -135,7 +134,7 @@ def test_evaluate_resumes_from_its_cache(tmp_path, monkeypatch):
     files = sorted(cache.glob("episode-*.json"))
     assert len(files) == 3
     files[1].unlink()
-    from baselines import sweep
+    from kilo_env.baselines.experiments import sweep
 
     stored = []
     original = sweep._Cache.store
@@ -177,7 +176,7 @@ def test_figure_tasks_give_the_same_data_on_any_worker_count():
 
 def test_figures_resume_from_the_cache(tmp_path, monkeypatch):
     pytest.importorskip("matplotlib")
-    from baselines import figures
+    from kilo_env.baselines.experiments import figures
 
     parser = argparse.ArgumentParser()
     figures.add_arguments(parser)
@@ -235,7 +234,7 @@ def test_bad_policy_specs_fail_before_any_worker_starts(tmp_path):
 
 def test_interrupted_figures_continue_where_they_stopped(tmp_path, monkeypatch, capsys):
     pytest.importorskip("matplotlib")
-    from baselines import figures
+    from kilo_env.baselines.experiments import figures
 
     parser = argparse.ArgumentParser()
     figures.add_arguments(parser)

@@ -1,4 +1,4 @@
-"""The Ray backend of baselines.sweep gives exactly the results of local processes and of one
+"""The Ray backend of experiments.sweep gives exactly the results of local processes and of one
 worker, and resumes from the same cache (a local Ray with 2 CPUs)."""
 
 from __future__ import annotations
@@ -8,9 +8,9 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from baselines import experiments as ex  # noqa: E402
-from baselines import sweep  # noqa: E402
-from baselines.harness import evaluate  # noqa: E402
+from kilo_env.baselines.experiments import sweep  # noqa: E402
+from kilo_env.baselines.experiments import studies as ex  # noqa: E402
+from kilo_env.baselines.experiments.harness import evaluate  # noqa: E402
 
 ENV = {"n_robots": 6, "max_cycles": 12}
 

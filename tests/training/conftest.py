@@ -7,7 +7,7 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("torch")
 
-from training.config import PPOSettings, Stage, TrainConfig  # noqa: E402
+from kilo_env.training.config import PPOSettings, Stage, TrainConfig  # noqa: E402
 
 
 def tiny_config(total_steps: int = 1280, seed: int = 0, **overrides) -> TrainConfig:

@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 
+from kilo_env.training.cli import add_compare_arguments, run_compare
+from kilo_env.training.train import train
+
 from tests.training.conftest import tiny_config
-from training.cli import add_compare_arguments, run_compare
-from training.train import train
 
 
 def test_compare_writes_table_json_and_plot(tmp_path, capsys):

@@ -14,12 +14,16 @@ import pytest
 ray = pytest.importorskip("ray")
 pytest.importorskip("ray.rllib")
 
+from kilo_env.baselines import make_policy  # noqa: E402
+from kilo_env.baselines.experiments.harness import evaluate  # noqa: E402
+from kilo_env.training.cli import (  # noqa: E402
+    add_rllib_arguments,
+    add_train_arguments,  # noqa: E402
+    run_rllib_train,
+)
+from kilo_env.training.config import PPOSettings, Stage, TrainConfig  # noqa: E402
+
 import kilo_env  # noqa: E402
-from baselines import make_policy  # noqa: E402
-from baselines.harness import evaluate  # noqa: E402
-from training.cli import add_train_arguments  # noqa: E402
-from training.config import PPOSettings, Stage, TrainConfig  # noqa: E402
-from training.rllib_backend import add_rllib_arguments, run_rllib_train  # noqa: E402
 
 ENV = {"n_robots": 4, "max_cycles": 10}
 

@@ -6,12 +6,12 @@ import argparse
 
 import numpy as np
 import pytest
+from kilo_env.training.cli import add_train_arguments, config_from_args
+from kilo_env.training.config import Stage, TrainConfig
+from kilo_env.training.envs import make_stage_env, transform_observations
+from kilo_env.training.recipe import recipe
 
 from tests.training.conftest import tiny_config
-from training.cli import add_train_arguments, config_from_args
-from training.config import Stage, TrainConfig
-from training.envs import make_stage_env, transform_observations
-from training.recipe import recipe
 
 
 def parse(*argv: str) -> argparse.Namespace:

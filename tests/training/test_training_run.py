@@ -13,15 +13,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from kilo_env.baselines import make_policy
+from kilo_env.baselines.experiments.harness import evaluate
+from kilo_env.training.checkpoint import read_checkpoint
+from kilo_env.training.config import TrainConfig
+from kilo_env.training.train import TrainingInterrupted, train
 from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 
-from baselines import make_policy
-from baselines.harness import evaluate
 from tests.training.conftest import tiny_config
-from training.checkpoint import read_checkpoint
-from training.config import TrainConfig
-from training.train import TrainingInterrupted, train
 
 ENV = {"n_robots": 10, "field": "radial", "max_cycles": 12}
 
@@ -101,7 +101,7 @@ def test_sigterm_checkpoints_and_cli_resume(tmp_path):
     config.save(cfg_file)
     run = tmp_path / "run"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "training.cli", "train", "--config",
+    proc = subprocess.Popen([sys.executable, "-m", "kilo_env.training.cli", "train", "--config",
                              str(cfg_file), "--out", str(run), "--no-progress"], env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
@@ -118,7 +118,7 @@ def test_sigterm_checkpoints_and_cli_resume(tmp_path):
     assert proc.returncode == 130, err
     assert "--resume" in err
     state = read_checkpoint(run)
-    from training.cli import main
+    from kilo_env.training.cli import main
 
     assert main(["train", "--out", str(run), "--resume", "--no-progress",
                  "--total-steps", str(state.num_timesteps + 320)]) == 0

@@ -3,7 +3,7 @@
 Episode ``k`` of a run with seed ``s`` is seeded from ``(s, k)`` alone (env and policy), so an
 episode's result does not depend on which other episodes run with it, or in what order -- nor
 on where it runs: a policy given by name runs its episodes on a pool of workers (local
-processes or Ray, :mod:`baselines.sweep`) with the same results bit for bit.
+processes or Ray, :mod:`kilo_env.baselines.experiments.sweep`) with the same results bit for bit.
 """
 
 from __future__ import annotations
@@ -17,15 +17,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from kilo_env.baselines.policy import Policy, episode_seed, run_episode
 
 import kilo_env
-from baselines.policy import Policy, run_episode
 from kilo_env.atomic import atomic_write
-
-
-def episode_seed(seed: int, episode: int) -> int:
-    """The seed of episode ``episode`` of a run seeded ``seed``."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1, np.uint32)[0])
 
 
 @dataclass
@@ -81,7 +76,7 @@ def evaluate(
 ) -> Evaluation:
     """Run ``episodes`` seeded episodes of a policy on ``parallel_env(**env_kwargs)``.
 
-    ``policy``: a policy spec -- a :func:`baselines.make_policy` name (``"paper"``, ...,
+    ``policy``: a policy spec -- a :func:`kilo_env.baselines.make_policy` name (``"paper"``, ...,
     ``"ppo:PATH"``, ``"rllib:PATH"``) with ``policy_kwargs`` -- whose episodes can run on a
     pool of workers; or a factory ``env -> Policy``, run in this process (``workers=1``, no
     cache). Both give the same results for the same policy: episode ``k`` is seeded from
@@ -89,7 +84,8 @@ def evaluate(
 
     ``policy_name``: the name in the summary (default: the spec). ``record_every``: keep every
     this many steps of the metrics time series (the last step of an episode is always kept).
-    ``workers`` / ``backend`` / ``address``: see :func:`baselines.sweep.run_tasks`
+    ``workers`` / ``backend`` / ``address``: see
+    :func:`~kilo_env.baselines.experiments.sweep.run_tasks`
     (``workers=None``: all local cores). ``cache_dir``: finished episodes are kept there and
     not run again (resume).
     """
@@ -138,8 +134,8 @@ def _evaluate_spec(policy: str, name: str, env_kwargs: dict[str, Any], episodes:
                    seed: int, record_every: int, progress: bool, policy_kwargs: dict[str, Any],
                    workers: int | None, backend: str, address: str | None,
                    cache_dir: str | os.PathLike | None) -> Evaluation:
-    from baselines import make_policy
-    from baselines.sweep import EpisodeTask, policy_fingerprint, run_tasks
+    from kilo_env.baselines import make_policy
+    from kilo_env.baselines.experiments.sweep import EpisodeTask, policy_fingerprint, run_tasks
 
     # bad env keywords, policy names or keywords fail here, not in a worker
     env = kilo_env.parallel_env(**env_kwargs)

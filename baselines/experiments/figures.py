@@ -6,10 +6,10 @@ wall time of every figure and the key numbers each figure is judged by.
 
 Presets: ``full`` (default; the paper's repetition counts), ``--quick`` (fewer repetitions,
 a few minutes on 2 cores) and ``--smoke`` (a tiny run that only checks the pipeline).
-The experiments themselves are in :mod:`baselines.experiments`.
+The experiments themselves are in :mod:`kilo_env.baselines.experiments.studies`.
 
 The lead wires this module as ``kilo-env figures`` with :func:`add_arguments` and
-:func:`run`; it also runs as ``python -m baselines.figures``.
+:func:`run`; it also runs as ``python -m kilo_env.baselines.experiments.figures``.
 """
 
 from __future__ import annotations
@@ -27,9 +27,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from kilo_env.baselines.experiments import studies as ex
+from kilo_env.baselines.experiments.sweep import add_sweep_arguments, default_workers, sweep_options
 
-from baselines import experiments as ex
-from baselines.sweep import add_sweep_arguments, default_workers, sweep_options
 from kilo_env.atomic import atomic_write
 from kilo_env.fields import ROI_HALF_WIDTH_M, make_field
 

@@ -4,7 +4,7 @@ Each ``figN_*`` function takes an :class:`ExperimentRunner` (which seeds, caches
 episodes) and its figure's settings, and returns plain rows (lists of dicts) ready for CSV.
 
 Seeding: episode ``k`` of condition ``c`` of figure ``f`` is seeded with
-``baselines.harness.episode_seed(seed, f * 1_000_000 + c * 1_000 + k)`` (env and policy), so
+``kilo_env.baselines.policy.episode_seed(seed, f * 1_000_000 + c * 1_000 + k)`` (env and policy), so
 a result depends only on ``(seed, f, c, k)``, never on which figures or episodes run with it.
 The collective runs of Fig. 6 use Fig. 5's condition, so they are the same episodes (and are
 simulated once when both figures run).
@@ -25,12 +25,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from kilo_env.baselines.control import DiffusionController, IndividualController
+from kilo_env.baselines.paper import PaperController, Phase
+from kilo_env.baselines.policy import episode_seed, run_episode
 
 import kilo_env
-from baselines.control import DiffusionController, IndividualController
-from baselines.harness import episode_seed
-from baselines.paper import PaperController, Phase
-from baselines.policy import run_episode
 from kilo_env.actions import Motion, Update
 from kilo_env.config import SwarmConfig
 from kilo_env.core import SwarmSim
@@ -98,7 +97,7 @@ class EpisodeSpec:
     field: str
     steps: int
     seed: int
-    """The episode's own seed (from :func:`baselines.harness.episode_seed`)."""
+    """The episode's own seed (from :func:`kilo_env.baselines.policy.episode_seed`)."""
     t_sw: int = 0
     """Exploration samples of the individual control."""
     paper: tuple[tuple[str, Any], ...] = ()
@@ -164,7 +163,7 @@ class ExperimentRunner:
     """Seeds, caches and counts episodes; ``on_episode(n)`` is told after every ``n`` done.
 
     :meth:`run` plays many tasks (:class:`EpisodeSpec` episodes and Fig. 4's
-    :class:`ConsensusChunk` s) at once on ``workers`` (:func:`baselines.sweep.run_tasks`:
+    :class:`ConsensusChunk` s) at once on ``workers`` (:func:`~.sweep.run_tasks`:
     local processes or Ray at ``address``; finished tasks kept in ``cache_dir`` for resume);
     the ``fig*`` functions then find their results here. Results do not depend on the
     workers: every task is seeded on its own.
@@ -194,7 +193,7 @@ class ExperimentRunner:
         tasks = list(tasks)
         todo = list(dict.fromkeys(t for t in tasks if t not in self._cache))
         if todo:
-            from baselines.sweep import run_tasks
+            from kilo_env.baselines.experiments.sweep import run_tasks
 
             def done(task: Any, result: Any) -> None:
                 self._cache[task] = result

@@ -5,7 +5,7 @@ Every episode is an :class:`EpisodeTask` (policy spec, env keywords, run seed, e
 and is seeded from ``(seed, index)`` alone, so its result is the same bit for bit whatever
 the backend, the worker count or the order in which episodes finish. :func:`run_tasks` also
 runs other frozen-dataclass tasks through any picklable module-level function (the figures'
-episodes and Fig. 4's chunks of swarms, :mod:`baselines.experiments`).
+episodes and Fig. 4's chunks of swarms, :mod:`kilo_env.baselines.experiments.studies`).
 
 Resume: with ``cache_dir`` every finished task is written there atomically as one JSON file
 (named by a hash of the task and of the function that runs it), and a sweep restarted after
@@ -33,7 +33,7 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from kilo_env.cli import positive_int
+from kilo_env.checks import positive_int
 
 __all__ = [
     "BACKENDS",
@@ -62,7 +62,7 @@ class EpisodeTask:
     """One seeded episode of a named policy on an env configuration (all JSON-able)."""
 
     policy: str
-    """A :func:`baselines.make_policy` name: ``paper``, ..., ``ppo:PATH``, ``rllib:PATH``."""
+    """A :func:`kilo_env.baselines.make_policy` name: ``paper``, ..., ``ppo:PATH``."""
     env_kwargs: dict[str, Any]
     seed: int
     """The run seed; the episode is seeded with ``episode_seed(seed, index)``."""
@@ -91,7 +91,7 @@ _POLICY_CACHE: dict[str, Any] = {}
 
 
 def _policy_for(task: EpisodeTask, env: Any) -> Any:
-    from baselines import make_policy
+    from kilo_env.baselines import make_policy
 
     if ":" not in task.policy:  # scripted policies are cheap: a fresh one every episode
         return make_policy(task.policy, env=env, **task.policy_kwargs)
@@ -106,9 +106,9 @@ def _policy_for(task: EpisodeTask, env: Any) -> Any:
 
 def run_task(task: EpisodeTask) -> EpisodeOutcome:
     """Play one episode (in whatever process this runs)."""
+    from kilo_env.baselines.policy import episode_seed, run_episode
+
     import kilo_env
-    from baselines.harness import episode_seed
-    from baselines.policy import run_episode
 
     env = kilo_env.parallel_env(**task.env_kwargs)
     policy = _policy_for(task, env)
@@ -442,7 +442,7 @@ class SweepOptions:
     """Keep ``cache_dir`` after :meth:`cleanup`."""
 
     def kwargs(self) -> dict[str, Any]:
-        """Keywords for :func:`baselines.harness.evaluate` and :func:`run_tasks`."""
+        """Keywords for :func:`~.harness.evaluate` and :func:`run_tasks`."""
         return {"workers": self.workers, "backend": self.backend, "address": self.address,
                 "cache_dir": self.cache_dir}
 

@@ -1,0 +1,71 @@
+"""Value checks shared by every configuration, constructor and command: each raises a
+``ValueError`` (``argparse.ArgumentTypeError`` for the argparse types) that names the value,
+what it was and what is allowed."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from typing import Any
+
+import numpy as np
+
+
+def is_number(value: Any) -> bool:
+    """A real number (Python or numpy), not a bool."""
+    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
+        value, bool
+    )
+
+
+def is_int(value: Any) -> bool:
+    """An integer (Python or numpy), not a bool."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
+
+
+def int_at_least(name: str, value: Any, low: int) -> int:
+    """``value`` as an ``int`` if it is an integer >= ``low``."""
+    if not is_int(value) or value < low:
+        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    return int(value)
+
+
+def number_above(name: str, value: Any, low: float) -> float:
+    """``value`` if it is a finite number > ``low``."""
+    if not is_number(value) or not math.isfinite(value) or value <= low:
+        raise ValueError(f"{name} must be a finite number > {low:g}, got {value!r}")
+    return value
+
+
+def number_at_least(name: str, value: Any, low: float) -> float:
+    """``value`` if it is a finite number >= ``low``."""
+    if not is_number(value) or not math.isfinite(value) or value < low:
+        raise ValueError(f"{name} must be a finite number >= {low:g}, got {value!r}")
+    return value
+
+
+def number_in(name: str, value: Any, low: float, high: float) -> float:
+    """``value`` if it is a number in ``[low, high]``."""
+    if not is_number(value) or not math.isfinite(value) or not low <= value <= high:
+        raise ValueError(f"{name} must be a number in [{low:g}, {high:g}], got {value!r}")
+    return value
+
+
+def seed_or_none(value: Any, name: str = "seed") -> int | None:
+    """``value`` as an ``int`` if it is an integer, or None."""
+    if value is None:
+        return None
+    if not is_int(value):
+        raise ValueError(f"{name} must be an integer or None, got {value!r}")
+    return int(value)
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+    return value
