@@ -13,7 +13,12 @@ from __future__ import annotations
 
 from typing import Any
 
-from kilo_env.baselines.control import DiffusionController, IndividualController, RandomPolicy
+from kilo_env.baselines.control import (
+    ConstantLevelController,
+    DiffusionController,
+    IndividualController,
+    RandomPolicy,
+)
 from kilo_env.baselines.motion import CBPT, CBPTParams, random_walk
 from kilo_env.baselines.paper import PAPER_PARAM_NAMES, PaperController, PaperParams, Phase, Signal
 from kilo_env.baselines.policy import (
@@ -31,6 +36,7 @@ __all__ = [
     "CBPT",
     "POLICY_NAMES",
     "CBPTParams",
+    "ConstantLevelController",
     "DiffusionController",
     "IndividualController",
     "PaperController",
@@ -61,14 +67,16 @@ def make_policy(name: str, env: Any = None, **kwargs: Any) -> Policy:
     ``env`` (optional): a kilo_env env to take the observation layout from (and, for
     ``paper``, ``r_comm_mm`` and ``dt_s``). Keywords go to the policy: for ``paper`` any
     :class:`PaperParams` field (or ``params=``) and ``layout=``; for ``individual`` ``t_sw``,
-    ``cbpt`` and ``layout``; for the others ``layout``.
+    ``cbpt`` and ``layout``; for ``level`` (:class:`ConstantLevelController`, the memorising
+    strategy, not in :data:`POLICY_NAMES`) ``level``, ``tolerance`` and ``layout``; for the
+    others ``layout``.
     """
     if isinstance(name, str) and ":" in name:
         kind, _, arg = name.partition(":")
         return policy_kind(kind)(arg, env, **kwargs)
-    if name not in POLICY_NAMES:
+    if name not in POLICY_NAMES and name != "level":
         kinds = " or ".join(f"{k}:PATH" for k in policy_kinds())
-        raise ValueError(f"unknown policy {name!r}; choose one of {POLICY_NAMES}"
+        raise ValueError(f"unknown policy {name!r}; choose one of {POLICY_NAMES}, 'level'"
                          + (f" or {kinds}" if kinds else ""))
     if env is not None:
         if "layout" in kwargs:
@@ -91,4 +99,6 @@ def make_policy(name: str, env: Any = None, **kwargs: Any) -> Policy:
         return IndividualController(**kwargs)
     if name == "diffusion":
         return DiffusionController(**kwargs)
+    if name == "level":
+        return ConstantLevelController(**kwargs)
     return RandomPolicy(**kwargs)

@@ -9,6 +9,11 @@
   first step, then ``SAMPLE_MEAN``), i.e. the individualistic exploration that never
   switches, so its information-domain metrics are meaningful. Signal: always 0.
 - :class:`RandomPolicy` -- uniform over the MultiDiscrete action ``[4, 6, n_signals]``.
+- :class:`ConstantLevelController` -- the memorising strategy: a random walk until the light
+  reading is within ``tolerance`` of a fixed ``level``, one sample there
+  (``SAMPLE_RESTART``), then ``STOP`` and ``HOLD`` for good. Its estimate is ~``level`` on
+  any field that reaches it, whatever the field's mean: a test suite of fields with varied
+  means (:mod:`kilo_env.baselines.experiments.suites`) must score it badly.
 """
 
 from __future__ import annotations
@@ -16,14 +21,16 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from kilo_env.baselines.motion import CBPT, CBPTParams, _check_int, random_walk
+from kilo_env.baselines.motion import CBPT, CBPTParams, random_walk
 from kilo_env.baselines.obs import ObsView, SlotIndex
 from kilo_env.baselines.policy import action_nvec, check_observations, policy_rng
 
-from kilo_env.actions import Update
+from kilo_env.actions import Motion, Update
+from kilo_env.checks import int_at_least
 from kilo_env.observation import ObservationLayout
 
-__all__ = ["DiffusionController", "IndividualController", "RandomPolicy"]
+__all__ = ["ConstantLevelController", "DiffusionController", "IndividualController",
+           "RandomPolicy"]
 
 
 def _layout(layout: ObservationLayout | None) -> ObservationLayout:
@@ -34,9 +41,7 @@ def _layout(layout: ObservationLayout | None) -> ObservationLayout:
 
 
 def _n_agents(n_agents: Any) -> int:
-    if not isinstance(n_agents, int | np.integer) or isinstance(n_agents, bool) or n_agents < 0:
-        raise ValueError(f"n_agents must be an integer >= 0, got {n_agents!r}")
-    return int(n_agents)
+    return int_at_least("n_agents", n_agents, 0)
 
 
 class _RandomWalkSampler:
@@ -78,7 +83,7 @@ class IndividualController(_RandomWalkSampler):
 
     def __init__(self, t_sw: int = 80, cbpt: CBPTParams | None = None,
                  layout: ObservationLayout | None = None):
-        _check_int("t_sw", t_sw, 0)
+        int_at_least("t_sw", t_sw, 0)
         self.t_sw = int(t_sw)
         self.cbpt_params = CBPTParams() if cbpt is None else cbpt
         if not isinstance(self.cbpt_params, CBPTParams):
@@ -138,3 +143,43 @@ class RandomPolicy:
     def act(self, observations: np.ndarray) -> np.ndarray:
         check_observations(observations, self.n_agents, self.layout.size)
         return self.rng.integers(0, self.nvec, size=(self.n_agents, 3), dtype=np.int64)
+
+
+class ConstantLevelController(_RandomWalkSampler):
+    """The memorising strategy (see the module docstring).
+
+    Args:
+        level: the light level to look for [sensor units, 0..1023].
+        tolerance: a reading within this of ``level`` counts as found [sensor units].
+        layout: the env's observation layout (default: the env's default layout).
+
+    Until a robot has found the level it random-walks and holds its estimate; at the first
+    reading with ``|light - level| <= tolerance`` it takes that sample (``SAMPLE_RESTART``)
+    and from then on stops (``Motion.STOP``, ``Update.HOLD``). Signal: always 0.
+    """
+
+    rng_stream = 5
+
+    def __init__(self, level: float = 500.0, tolerance: float = 25.0,
+                 layout: ObservationLayout | None = None):
+        for name, value, low in (("level", level, 0.0), ("tolerance", tolerance, 0.0)):
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not np.isfinite(value) or value < low:
+                raise ValueError(f"{name} must be a finite number >= {low:g}, got {value!r}")
+        self.level = float(level)
+        self.tolerance = float(tolerance)
+        super().__init__(layout)
+
+    def reset(self, seed: int | None, n_agents: int) -> None:
+        super().reset(seed, n_agents)
+        self.found = np.zeros(self.n_agents, dtype=bool)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        v = self._view(observations)
+        n = self.n_agents
+        motion = random_walk(self.rng.random(n))
+        hit = ~self.found & (np.abs(v.light - self.level) <= self.tolerance)
+        update = np.where(hit, Update.SAMPLE_RESTART, Update.HOLD).astype(np.int64)
+        self.found |= hit
+        motion[self.found] = Motion.STOP
+        return np.stack([motion, update, np.zeros(n, dtype=np.int64)], axis=1)

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from kilo_env.actions import Motion
+from kilo_env.checks import int_at_least, number_at_least, number_in
 
 __all__ = ["CBPT", "CBPTParams", "random_walk"]
 
@@ -44,13 +45,12 @@ class CBPTParams:
     """Probability that the random turn goes right (else left) [FW: byte draw < 180]."""
 
     def __post_init__(self) -> None:
-        _check_nonneg("stop_band", self.stop_band)
-        _check_nonneg("change_threshold", self.change_threshold)
-        _check_int("turn_steps", self.turn_steps, 1)
-        _check_int("forward_after_turn_steps", self.forward_after_turn_steps, 0)
-        _check_int("lost_steps", self.lost_steps, 1)
-        if not _is_number(self.p_turn_right) or not 0.0 <= self.p_turn_right <= 1.0:
-            raise ValueError(f"p_turn_right must be a number in [0, 1], got {self.p_turn_right!r}")
+        number_at_least("stop_band", self.stop_band, 0)
+        number_at_least("change_threshold", self.change_threshold, 0)
+        int_at_least("turn_steps", self.turn_steps, 1)
+        int_at_least("forward_after_turn_steps", self.forward_after_turn_steps, 0)
+        int_at_least("lost_steps", self.lost_steps, 1)
+        number_in("p_turn_right", self.p_turn_right, 0.0, 1.0)
 
 
 class CBPT:
@@ -137,18 +137,3 @@ class CBPT:
         self.turn_left[robots] = self.params.turn_steps - 1
         self.turn_motion[robots] = np.broadcast_to(motion, (self.n,))[robots]
         self.forward_left[robots] = forward_steps
-
-
-def _is_number(value) -> bool:
-    return isinstance(value, int | float | np.integer | np.floating) and not isinstance(
-        value, bool) and np.isfinite(value)
-
-
-def _check_nonneg(name: str, value) -> None:
-    if not _is_number(value) or value < 0:
-        raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-
-
-def _check_int(name: str, value, low: int) -> None:
-    if not isinstance(value, int | np.integer) or isinstance(value, bool) or value < low:
-        raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")

@@ -59,15 +59,13 @@ import numpy as np
 from kilo_env.baselines.motion import (
     CBPT,
     CBPTParams,
-    _check_int,
-    _check_nonneg,
-    _is_number,
     random_walk,
 )
 from kilo_env.baselines.obs import ObsView, SlotIndex
 from kilo_env.baselines.policy import check_observations, policy_rng
 
 from kilo_env.actions import Motion, Update
+from kilo_env.checks import int_at_least, number_above, number_at_least
 from kilo_env.observation import ObservationLayout
 
 __all__ = ["DISTANCE_RULES", "WEIGHTS", "PaperController", "PaperParams", "Phase", "Signal"]
@@ -143,18 +141,16 @@ class PaperParams:
 
     def __post_init__(self) -> None:
         for name in ("threshold_mm", "r_comm_mm", "dt_s", "consensus_period_s"):
-            value = getattr(self, name)
-            if not _is_number(value) or value <= 0:
-                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+            number_above(name, getattr(self, name), 0)
         if self.distance_rule not in DISTANCE_RULES:
             raise ValueError(f"distance_rule must be one of {DISTANCE_RULES}, "
                              f"got {self.distance_rule!r}")
         if self.weights not in WEIGHTS:
             raise ValueError(f"weights must be one of {WEIGHTS}, got {self.weights!r}")
-        _check_int("init_samples", self.init_samples, 1)
-        _check_int("consensus_iterations", self.consensus_iterations, 0)
-        _check_int("firmware_mix_iterations", self.firmware_mix_iterations, 0)
-        _check_nonneg("stop_band", self.stop_band)
+        int_at_least("init_samples", self.init_samples, 1)
+        int_at_least("consensus_iterations", self.consensus_iterations, 0)
+        int_at_least("firmware_mix_iterations", self.firmware_mix_iterations, 0)
+        number_at_least("stop_band", self.stop_band, 0)
         if not isinstance(self.dispersion_only, bool | np.bool_):
             raise ValueError(f"dispersion_only must be a bool, got {self.dispersion_only!r}")
         self.cbpt()  # validates the CBPT fields
@@ -223,9 +219,7 @@ class PaperController:
 
     # ------------------------------------------------------------------ Policy
     def reset(self, seed: int | None, n_agents: int) -> None:
-        if not isinstance(n_agents, int | np.integer) or n_agents < 0:
-            raise ValueError(f"n_agents must be an integer >= 0, got {n_agents!r}")
-        n = int(n_agents)
+        n = int_at_least("n_agents", n_agents, 0)
         self.n_agents = n
         self.rng = policy_rng(seed, RNG_STREAM)
         self._phase = np.full(n, int(Phase.DISPERSING), dtype=np.int64)

@@ -16,6 +16,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 
 from kilo_env.actions import N_MOTIONS, N_UPDATES
+from kilo_env.checks import seed_or_none
 from kilo_env.observation import ObservationLayout
 
 __all__ = [
@@ -53,9 +54,7 @@ def policy_rng(seed: int | None, stream: int) -> np.random.Generator:
     policy and an env reset with the same seed do not draw the same numbers."""
     if seed is None:
         return np.random.default_rng()
-    if not isinstance(seed, int | np.integer) or isinstance(seed, bool):
-        raise ValueError(f"seed must be an integer or None, got {seed!r}")
-    return np.random.default_rng([int(seed), int(stream)])
+    return np.random.default_rng([seed_or_none(seed), int(stream)])
 
 
 PolicyFactory = Callable[..., "Policy"]

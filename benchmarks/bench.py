@@ -5,9 +5,11 @@ with random actions drawn before the timed loop (for kilo_env and the peers alik
 
 ============ ===========================================================================
 env          the ParallelEnv, 1 swarm of 40 robots, full PettingZoo API (dict in, dicts out)
-             -- against mpe2 ``simple_spread_v3`` with N = 40 (target: >= 100 x)
-vecenv       the SB3 VecEnv ``KiloVecEnv``, 64 swarms x 40 robots -- against VMAS
-             ``dispersion`` (CPU, 64 envs, 40 agents) (targets: >= 1e6 agent-steps/s and
+             -- against mpe2 ``simple_spread`` (the newest version mpe2 ships) with N = 40
+             (target: >= 100 x)
+vecenv       the SB3 VecEnv ``KiloVecEnv``, 64 swarms x 40 robots, over whole episodes from
+             reset (the start-patch contact jam included), as training sees them -- against
+             VMAS ``dispersion`` (CPU, 64 envs, 40 agents) (targets: >= 1e6 agent-steps/s and
              >= 40 x VMAS)
 big          1 swarm of 10,000 robots: core + observations + rewards, in a fresh process
              (targets: >= 1e5 agent-steps/s, peak memory < 1 GiB)
@@ -18,7 +20,8 @@ training     the default PPO recipe (``kilo_env.training.recipe``), a few rollou
 ============ ===========================================================================
 
 The machine may be shared: the peers are measured in the same run (the ratios are what the
-targets are about), and the load average before and after each row is reported.
+targets are about), and the load average before and after each row is reported. A peer
+that is asked for (the default; ``--no-peers`` skips them) but not installed is an error.
 Rates are agent-steps per second (robots x steps / s); ``cpu`` rates divide by the process's
 CPU time instead of the wall time.
 """
@@ -96,15 +99,15 @@ def machine() -> dict[str, Any]:
                     break
     except OSError:  # pragma: no cover
         pass
-    from kilo_env import _fast
+    from kilo_env import backend as kb
 
     info = {
         "nproc": os.cpu_count(),
         "cpu": model,
         "python": platform.python_version(),
         "numpy": np.__version__,
-        "numba": _fast.NUMBA_VERSION,
-        "backend": _fast.get_backend(),
+        "numba": kb.NUMBA_VERSION,
+        "backend": kb.get_backend(),
         "load_start": _load(),
     }
     for name in ("scipy", "torch", "vmas", "mpe2", "pettingzoo", "stable_baselines3"):
@@ -125,7 +128,7 @@ def _random_actions(rng: np.random.Generator, shape: tuple[int, ...], n_signals:
 
 
 def bench_env(reps: int, steps: int, peers: bool) -> dict[str, Any]:
-    """ParallelEnv 1 x 40 against mpe2 simple_spread_v3 (N = 40)."""
+    """ParallelEnv 1 x 40 against mpe2 simple_spread (its newest version, N = 40)."""
     import kilo_env
 
     out: dict[str, Any] = {"load_before": _load()}
@@ -142,66 +145,93 @@ def bench_env(reps: int, steps: int, peers: bool) -> dict[str, Any]:
 
     out["kilo"] = measure(step, 40, warmup=steps, reps=reps, steps=steps)
     if peers:
-        try:
-            from mpe2 import simple_spread_v3
-        except ImportError:
-            out["mpe2"] = None
-        else:
-            penv = simple_spread_v3.parallel_env(N=40, max_cycles=10**9,
-                                                 continuous_actions=False)
-            penv.reset(seed=0)
-            pagents = list(penv.agents)
-            psteps = max(5, steps // 50)
-            pacts = np.random.default_rng(0).integers(0, 5, size=(psteps * (reps + 1), 40))
-            pit = iter(range(10**12))
+        name, spread = mpe2_peer()
+        out["mpe2_env"] = name
+        penv = spread.parallel_env(N=40, max_cycles=10**9, continuous_actions=False)
+        penv.reset(seed=0)
+        pagents = list(penv.agents)
+        psteps = max(5, steps // 50)
+        pacts = np.random.default_rng(0).integers(0, 5, size=(psteps * (reps + 1), 40))
+        pit = iter(range(10**12))
 
-            def pstep() -> None:
-                t = next(pit) % len(pacts)
-                penv.step(dict(zip(pagents, pacts[t].tolist(), strict=True)))
+        def pstep() -> None:
+            t = next(pit) % len(pacts)
+            penv.step(dict(zip(pagents, pacts[t].tolist(), strict=True)))
 
-            out["mpe2"] = measure(pstep, 40, warmup=2, reps=reps, steps=psteps)
+        out["mpe2"] = measure(pstep, 40, warmup=2, reps=reps, steps=psteps)
     out["load_after"] = _load()
     return out
 
 
-def bench_vecenv(reps: int, steps: int, peers: bool) -> dict[str, Any]:
-    """KiloVecEnv 64 x 40 against VMAS dispersion (CPU, 64 envs, 40 agents)."""
-    out: dict[str, Any] = {"load_before": _load()}
-    b, n = 64, 40
-    total = steps * (reps + 2)
-    acts = _random_actions(np.random.default_rng(1), (total, b * n))
+class PeerMissing(RuntimeError):
+    """A peer the bench was asked to measure is not installed."""
+
+
+def mpe2_peer() -> tuple[str, Any]:
+    """``(name, module)`` of mpe2's newest ``simple_spread_v*``, found in mpe2 itself (its
+    versions change: v3 became v4); PeerMissing when mpe2 or the env is absent."""
     try:
-        from kilo_env.vec_env import KiloVecEnv
-    except ImportError:
-        KiloVecEnv = None  # noqa: N806
-    if KiloVecEnv is not None:
-        venv = KiloVecEnv(n_swarms=b, n_robots=n)
+        import mpe2
+    except ImportError as exc:
+        raise PeerMissing("the mpe2 peer is not installed: pip install 'kilo_env[bench]' "
+                          "(or pass --no-peers)") from exc
+    import importlib
+    import pkgutil
+
+    names = {m.name for m in pkgutil.iter_modules(mpe2.__path__)}
+    names |= {k for k in vars(mpe2) if k.startswith("simple_spread_v")}
+    versions = sorted((int(k.rsplit("_v", 1)[1]), k) for k in names
+                      if k.startswith("simple_spread_v") and k.rsplit("_v", 1)[1].isdigit())
+    if not versions:
+        raise PeerMissing(f"mpe2 {getattr(mpe2, '__version__', '?')} has no simple_spread_v* "
+                          "environment")
+    name = versions[-1][1]
+    module = getattr(mpe2, name, None) or importlib.import_module(f"mpe2.{name}")
+    return name, module
+
+
+def _episode_runner(venv, acts: np.ndarray, length: int) -> Callable[[], None]:
+    """One whole episode from reset: ``reset()``, then ``length`` steps (the last one
+    auto-resets every swarm)."""
+    def episode() -> None:
         venv.seed(0)
         venv.reset()
-        it = iter(range(10**12))
+        for t in range(length):
+            venv.step(acts[t % len(acts)])
 
-        def step() -> None:
-            venv.step(acts[next(it) % total])
+    return episode
 
-        out["kilo"] = measure(step, b * n, warmup=steps, reps=reps, steps=steps)
-        out["kilo"]["what"] = "KiloVecEnv"
-        from kilo_env import _fast
 
-        cpus = _fast._cpu_count()
-        if _fast.HAVE_NUMBA and cpus > 1 and _fast.get_threads() == 1:
-            # the same, with the swarms split over every CPU (information, not a target row)
-            _fast.set_threads(cpus)
-            try:
-                venv.seed(0)
-                venv.reset()
-                out["kilo_threads"] = measure(step, b * n, warmup=steps, reps=reps,
-                                              steps=steps)
-                out["kilo_threads"]["threads"] = cpus
-            finally:
-                _fast.set_threads(1)
-    else:  # the VecEnv-equivalent core
-        out["kilo"] = _bench_core(b, n, reps, steps, warmup=steps)
-        out["kilo"]["what"] = "core (VecEnv-equivalent)"
+def bench_vecenv(reps: int, steps: int, peers: bool) -> dict[str, Any]:
+    """KiloVecEnv 64 x 40 over whole episodes from reset, against VMAS dispersion (CPU, 64
+    envs, 40 agents). ``steps``: VMAS steps per repetition are derived from it."""
+    out: dict[str, Any] = {"load_before": _load()}
+    b, n = 64, 40
+    from kilo_env.vec_env import KiloVecEnv
+
+    venv = KiloVecEnv(n_swarms=b, n_robots=n)
+    length = int(venv.max_cycles)
+    acts = _random_actions(np.random.default_rng(1), (min(length, 1200), b * n))
+    venv.seed(0)
+    venv.reset()
+    for t in range(20):  # compile the kernels
+        venv.step(acts[t])
+    episode = _episode_runner(venv, acts, length)
+    res = measure(episode, b * n * length, warmup=0, reps=reps, steps=1)
+    res.update(steps=length, step_s=res["step_s"] / length, what="KiloVecEnv, whole episodes")
+    out["kilo"] = res
+    from kilo_env import backend as kb
+
+    cpus = kb._cpu_count()
+    if kb.HAVE_NUMBA and cpus > 1 and kb.get_threads() == 1:
+        # the same, with the swarms split over every CPU (information, not a target row)
+        kb.set_threads(cpus)
+        try:
+            res = measure(episode, b * n * length, warmup=0, reps=1, steps=1)
+            res.update(steps=length, threads=cpus)
+            out["kilo_threads"] = res
+        finally:
+            kb.set_threads(1)
     if peers:
         out["vmas"] = _bench_vmas(b, n, reps, max(3, steps // 10))
     out["load_after"] = _load()
@@ -212,8 +242,9 @@ def _bench_vmas(num_envs: int, n_agents: int, reps: int, steps: int) -> dict[str
     try:
         import torch
         import vmas
-    except ImportError:
-        return None
+    except ImportError as exc:
+        raise PeerMissing("the VMAS peer is not installed: pip install 'kilo_env[bench]' "
+                          "(or pass --no-peers)") from exc
     env = vmas.make_env("dispersion", num_envs=num_envs, device="cpu",
                         continuous_actions=True, n_agents=n_agents, seed=0)
     env.reset()
@@ -271,7 +302,7 @@ def _bench_core(b: int, n: int, reps: int, steps: int, warmup: int) -> dict[str,
 def _big_child(n: int, reps: int, steps: int, queue) -> None:  # pragma: no cover - subprocess
     import resource
 
-    from kilo_env.neighbours import default_method
+    from kilo_env.pairs import default_method
 
     step, sim = _core_stepper(1, n)
     res = measure(step, n, warmup=max(2, steps // 2), reps=reps, steps=steps)
@@ -441,7 +472,7 @@ def print_report(res: dict[str, Any], file=sys.stdout) -> None:
     if "env" in res:
         r = res["env"]
         print(f"  env: kilo {_fmt_rate(r['kilo']['rate'])} agent-steps/s "
-              f"(cpu {_fmt_rate(r['kilo']['rate_cpu'])}), mpe2 "
+              f"(cpu {_fmt_rate(r['kilo']['rate_cpu'])}), mpe2 {r.get('mpe2_env', '')} "
               f"{_fmt_rate((r.get('mpe2') or {}).get('rate'))}", file=file)
     if "vecenv" in res:
         r = res["vecenv"]
@@ -533,20 +564,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Measure the rows of ``args``, print the report; 0 when done (targets missed or not)."""
-    from kilo_env import _fast
+    """Measure the rows of ``args``, print the report; 0 when done (targets missed or not),
+    2 when a requested peer is not installed."""
+    from kilo_env import backend as kb
 
     if args.backend:
-        _fast.set_backend(args.backend)
-        os.environ[_fast.ENV_VAR] = args.backend  # the subprocess of the big row
+        kb.set_backend(args.backend)
+        os.environ[kb.ENV_VAR] = args.backend  # the subprocess of the big row
     reps = max(1, int(args.reps))
     scale = 0.2 if args.quick else 1.0
     res: dict[str, Any] = {"machine": machine()}
     peers = not args.no_peers
-    if "env" in args.rows:
-        res["env"] = bench_env(reps, max(20, int(200 * scale)), peers)
-    if "vecenv" in args.rows:
-        res["vecenv"] = bench_vecenv(reps, max(10, int(50 * scale)), peers)
+    try:
+        if "env" in args.rows:
+            res["env"] = bench_env(reps, max(20, int(200 * scale)), peers)
+        if "vecenv" in args.rows:
+            res["vecenv"] = bench_vecenv(reps, max(10, int(50 * scale)), peers)
+    except PeerMissing as exc:
+        print(f"kilo-env bench: error: {exc}", file=sys.stderr)
+        return 2
     if "big" in args.rows:
         res["big"] = bench_big(reps, max(3, int(10 * scale)))
     if "scaling" in args.rows:

@@ -3,19 +3,26 @@
 >>> import kilo_env
 >>> env = kilo_env.parallel_env(n_robots=40, field="radial")
 >>> observations, infos = env.reset(seed=0)
+
+Names as in PettingZoo's own environments: ``parallel_env`` (the ParallelEnv), ``env`` (its
+AEC form), ``raw_env`` (the ParallelEnv class). Importing the package registers
+``kilo_env/kilobots-v0`` and variants with PettingZoo's registry (``kilo_env.env.REGISTERED``):
+
+>>> import pettingzoo
+>>> env = pettingzoo.make("parallel", "kilo_env/kilobots_ramp-v0", n_robots=10)
+
+:class:`kilo_env.task.Task` is the batched task behind both the ParallelEnv and the SB3
+VecEnv :class:`kilo_env.vec_env.KiloVecEnv` (an optional extra: ``kilo_env[training]``).
 """
 
 from __future__ import annotations
 
-from typing import Any
-
-from pettingzoo.utils.conversions import parallel_to_aec
-
 from kilo_env.actions import Motion, Update
 from kilo_env.config import EnvConfig, SwarmConfig
 from kilo_env.core import SwarmSim
-from kilo_env.env import raw_env
+from kilo_env.env import env, parallel_env, raw_env, register_envs
 from kilo_env.fields import Field, make_field
+from kilo_env.task import Task
 
 __version__ = "0.1.0"
 __all__ = [
@@ -24,6 +31,7 @@ __all__ = [
     "Motion",
     "SwarmConfig",
     "SwarmSim",
+    "Task",
     "Update",
     "env",
     "make_field",
@@ -31,12 +39,4 @@ __all__ = [
     "raw_env",
 ]
 
-
-def parallel_env(**kwargs: Any) -> raw_env:
-    """The ParallelEnv; keywords as :class:`kilo_env.env.raw_env`."""
-    return raw_env(**kwargs)
-
-
-def env(**kwargs: Any):
-    """The AEC form of the environment, via PettingZoo's ``parallel_to_aec``."""
-    return parallel_to_aec(raw_env(**kwargs))
+register_envs()

@@ -12,11 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from kilo_env.atomic import atomic_write
+from kilo_env.baselines import POLICY_NAMES as POLICIES
 from kilo_env.checks import positive_int
 from kilo_env.fields import FIELD_NAMES
-
-POLICIES = ("paper", "individual", "diffusion", "random")
-
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -53,20 +51,34 @@ def build_parser() -> argparse.ArgumentParser:
         help="run a policy for several seeded episodes and summarise the final metrics",
         description="Run POLICY for EPISODES seeded episodes (episode k seeded from (SEED, k)) "
         "and write DIR/summary.json (final-step mean/std/min/max of every metric) and "
-        "DIR/timeseries.csv (the metrics of every step of every episode).",
+        "DIR/timeseries.csv (the metrics of every step of every episode). With --suite NAME: "
+        "score POLICY on a named suite of fixed fields with fixed episode seeds (paper, train, "
+        "test) and write DIR/suite_NAME.json and DIR/suite_NAME.png. Units: light in sensor "
+        "units 0..1023, errors divided by the field's variance over the ROI, time in 1 s "
+        "control steps.",
     )
     ev.add_argument("--policy", default="paper", type=_policy_name,
                     help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
     ev.add_argument("--t-sw", type=positive_int, default=80,
                     help="exploration samples of the individual control (default 80)")
     ev.add_argument("--field", default="radial", choices=FIELD_NAMES, help="default radial")
-    ev.add_argument("--robots", type=positive_int, default=40, help="swarm size (default 40)")
-    ev.add_argument("--episodes", type=positive_int, default=8, help="default 8")
-    ev.add_argument("--max-cycles", type=positive_int, default=1000,
-                    help="control steps (1 s each) per episode (default 1000)")
+    ev.add_argument("--robots", type=positive_int, default=None,
+                    help="swarm size (default 40)")
+    ev.add_argument("--episodes", type=positive_int, default=None,
+                    help="default 8; with --suite: episodes per field (default: the suite's, 3)")
+    ev.add_argument("--max-cycles", type=positive_int, default=None,
+                    help="control steps (1 s each) per episode (default 1000; with --suite "
+                    "the suite's, 1000)")
     ev.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     ev.add_argument("--out", type=Path, default=Path("out/evaluate"),
                     help="output folder (default out/evaluate)")
+    ev.add_argument("--suite", action="append", default=None, metavar="NAME",
+                    help="score POLICY on a named evaluation suite instead of --field: paper, "
+                    "train or test (fixed fields, fixed seeds; repeat or 'paper,test' for "
+                    "several); prints one table per suite (final-step spatial and information "
+                    "E_A / Var_ROI, robots in the giant component and in the ROI, per field "
+                    "and mean) and writes DIR/suite_NAME.json and DIR/suite_NAME.png. "
+                    "--robots keeps the suite's 40 unless given")
     from kilo_env.baselines.experiments.sweep import add_sweep_arguments
 
     add_sweep_arguments(ev)
@@ -213,15 +225,19 @@ def render_episode(args: argparse.Namespace) -> int:
 def evaluate_policy(args: argparse.Namespace) -> int:
     from kilo_env.baselines.experiments.harness import evaluate, write_results
 
+    if args.suite:
+        return evaluate_suites(args)
+    args.episodes = 8 if args.episodes is None else args.episodes
+    args.max_cycles = 1000 if args.max_cycles is None else args.max_cycles
+    args.robots = 40 if args.robots is None else args.robots
     env_kwargs = {"n_robots": args.robots, "field": args.field, "max_cycles": args.max_cycles}
     name = f"individual(t_sw={args.t_sw})" if args.policy == "individual" else args.policy
     t0 = time.perf_counter()
     from kilo_env.baselines.experiments.sweep import sweep_options
 
     sweep = sweep_options(args, args.out)
-    policy_kwargs = {"t_sw": args.t_sw} if args.policy == "individual" else {}
     result = evaluate(args.policy, name, env_kwargs, episodes=args.episodes, seed=args.seed,
-                      policy_kwargs=policy_kwargs, **sweep.kwargs())
+                      policy_kwargs=_policy_kwargs(args), **sweep.kwargs())
     summary_path, csv_path = write_results(result, args.out)
     sweep.cleanup()
     final = result.summary()["final"]
@@ -232,11 +248,38 @@ def evaluate_policy(args: argparse.Namespace) -> int:
     return 0
 
 
+def evaluate_suites(args: argparse.Namespace) -> int:
+    """``kilo-env evaluate --suite NAME``: one table, JSON and PNG per suite."""
+    from kilo_env.baselines.experiments import suites as S
+    from kilo_env.baselines.experiments.sweep import sweep_options
+
+    names = S.parse_suite_names(args.suite)
+    chosen = [S.suite(n).with_overrides(episodes=args.episodes, max_cycles=args.max_cycles,
+                                        robots=args.robots) for n in names]
+    name = f"individual(t_sw={args.t_sw})" if args.policy == "individual" else args.policy
+    sweep = sweep_options(args, args.out)
+    t0 = time.perf_counter()
+    results = S.run_suites([S.PolicySpec(name, args.policy, _policy_kwargs(args))], chosen,
+                           seed=args.seed, **sweep.kwargs())
+    sweep.cleanup()
+    print(f"{name} on suite(s) {', '.join(names)} in {time.perf_counter() - t0:.1f} s")
+    for s in chosen:
+        print()
+        print(S.format_suite_tables(results[s.name]))
+        json_path, png_path = S.write_suite_outputs(results[s.name], args.out)
+        print(f"wrote {json_path}" + (f", {png_path}" if png_path else ""))
+    return 0
+
+
+def _policy_kwargs(args: argparse.Namespace) -> dict[str, int]:
+    """The :func:`~kilo_env.baselines.make_policy` keywords of the ``--policy`` flags."""
+    return {"t_sw": args.t_sw} if args.policy == "individual" else {}
+
+
 def _make_policy(args: argparse.Namespace, env):
     from kilo_env.baselines import make_policy
 
-    kwargs = {"t_sw": args.t_sw} if args.policy == "individual" else {}
-    return make_policy(args.policy, env=env, **kwargs)
+    return make_policy(args.policy, env=env, **_policy_kwargs(args))
 
 
 def format_summary(final: dict[str, dict[str, float]]) -> str:

@@ -1,6 +1,6 @@
 """Typed, validated, frozen configuration of the swarm simulation and of the environment.
 
-Defaults follow ``../shared/REFERENCE.md``; the docstring of each field names its source:
+Defaults follow ``docs/SOURCES.md``; the docstring of each field names its source:
 [K12] Rubenstein et al. 2012 / kilolib, [ARGoS] the ARGoS Kilobot plugin, [fork] the paper's
 authors' ARGoS fork, [FW] the authors' firmware for the paper, [Kilombo], [Kilosim], [paper].
 """
@@ -19,19 +19,10 @@ from kilo_env.checks import int_at_least as _int_at_least
 from kilo_env.checks import number_above as _number_above
 from kilo_env.checks import number_at_least as _number_at_least
 from kilo_env.checks import number_in as _number_in
-from kilo_env.fields import Field, make_field
+from kilo_env.fields import Field, field_from_dict, make_field
+from kilo_env.reward import REWARD_TERMS  # declared once, with the terms themselves
 
 REWARD_MODES = ("shared", "local")
-REWARD_TERMS = (
-    "accuracy",
-    "trueness",
-    "precision",
-    "spatial_accuracy",
-    "spatial_trueness",
-    "spatial_precision",
-    "lost",
-    "outside_roi",
-)
 RENDER_MODES = ("human", "rgb_array")
 
 
@@ -211,6 +202,8 @@ def resolve_env_config(config: EnvConfig | None, kwargs: dict[str, Any]) -> EnvC
 def _field_or_error(value: Any) -> Field:
     if isinstance(value, Field):
         return value
+    if isinstance(value, dict):  # field_to_dict output: light models and images only
+        return field_from_dict(value)
     if isinstance(value, str | np.ndarray) or isinstance(value, Callable):
         return make_field(value)
     raise ValueError(

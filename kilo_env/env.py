@@ -11,7 +11,7 @@ Agents               ``kilobot_0 .. kilobot_{N-1}``, identical spaces (one polic
 Action               ``MultiDiscrete([4, 6, n_signals])``: motion (STOP, FORWARD, LEFT, RIGHT),
                      estimate update (HOLD, SAMPLE_RESTART, SAMPLE_MEAN, EQ1, NEIGHBOURS,
                      FIRMWARE_MIX; see ``kilo_env.actions.Update``), signal symbol
-Observation          ``Box(float32, (5 + 10 + S + K (3 + S),))``, normalised; slots below
+Observation          ``Box(float32, ({obs_size},))``, normalised; slots below
 Reward               ``-sum_k w_k term_k`` of dimensionless error terms (``kilo_env.reward``):
                      ``reward="shared"`` gives every robot the swarm's value, ``"local"`` each
                      robot its own share (the shares sum to the swarm's value)
@@ -22,28 +22,25 @@ State                ``Box((6 N,))``: per robot x / 0.45 m, y / 0.45 m, cos, sin
                      estimate / 1023, light / 1023 (for centralised critics)
 ==================== ========================================================================
 
-Observation slots (``S = n_signals`` = 4, ``K = max_neighbours`` = 8 by default):
+Observation slots (``S = n_signals`` = 4, ``K = max_neighbours`` = 8 by default; declared in
+``kilo_env.observation``):
 
-========================= ====== =========================================================
-slot                      size   value
-========================= ====== =========================================================
-light                     1      light reading / 1023
-light_change              1      (reading - previous reading) / 1023, in [-1, 1]
-estimate                  1      own estimate / 1023
-clock                     1      robot time / (max_cycles * dt_s), in [0, 1]
-heard                     1      neighbours heard last step / K, clipped to 1
-last_motion               4      one-hot of the last motion primitive
-last_update               6      one-hot of the last estimate-update rule
-last_signal               S      one-hot of the last signal sent
-neighbour k (x K)         3 + S  present (0/1), distance estimate / r_comm (<= 1.5),
-                                 neighbour estimate / 1023, one-hot of its signal;
-                                 nearest first, zero-padded
-========================= ====== =========================================================
+{observation_table}
+
+Reward terms (declared in ``kilo_env.reward``; ``reward_weights`` picks and weighs them):
+
+{reward_table}
 
 ``infos[agent]["reward_terms"]`` holds every reward term's swarm value (unweighted) and
 ``infos[agent]["reward_swarm"]`` the swarm's total reward. ``env.metrics()`` returns the
 paper's metrics of the true state; ``env.positions``, ``env.headings`` and ``env.estimates``
 are read-only copies of it, for analysis only.
+
+Names, as in PettingZoo's own environments: :func:`parallel_env` (this ParallelEnv),
+:func:`env` (its AEC form, with PettingZoo's order-enforcing wrapper and an action check),
+:class:`raw_env` (the ParallelEnv class). ``import kilo_env`` registers ``kilo_env/kilobots-v0``
+and variants with PettingZoo (``pettingzoo.make("parallel", "kilo_env/kilobots_ramp-v0")``,
+``"aec"`` likewise; see :data:`REGISTERED`).
 """
 
 from __future__ import annotations
@@ -53,15 +50,21 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 from gymnasium.utils import EzPickle
-from pettingzoo import ParallelEnv
+from pettingzoo import AECEnv, ParallelEnv
+from pettingzoo.utils import BaseWrapper, OrderEnforcingWrapper
+from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
-from kilo_env.actions import N_MOTIONS, N_UPDATES
-from kilo_env.config import REWARD_TERMS, EnvConfig, resolve_env_config
-from kilo_env.core import SwarmSim
-from kilo_env.fields import LIGHT_MAX
-from kilo_env.measure import swarm_metrics
-from kilo_env.observation import ObservationLayout, build_observations
-from kilo_env.reward import combine, reward_shares
+from kilo_env.config import EnvConfig, resolve_env_config
+from kilo_env.observation import size_formula, slot_table
+from kilo_env.reward import term_table
+from kilo_env.task import Task
+
+if __doc__:  # None under python -OO; the tables derive from the registries
+    __doc__ = (__doc__.replace("{obs_size}", size_formula())
+               .replace("{observation_table}", slot_table())
+               .replace("{reward_table}", term_table()))
+
+__all__ = ["AGENT_PREFIX", "REGISTERED", "env", "parallel_env", "raw_env", "register_envs"]
 
 AGENT_PREFIX = "kilobot_"
 
@@ -73,6 +76,9 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
     :class:`kilo_env.config.SwarmConfig` (``n_robots``, ``field``, ``max_cycles``, ``dt_s``,
     ``r_comm_m``, ``reward``, ``reward_weights``, ``render_mode``, ...), or ``config=`` an
     EnvConfig. Every value is validated; a bad one raises ``ValueError``.
+
+    A thin face of one :class:`kilo_env.task.Task` of one swarm: it converts the agent dicts
+    to and from the task's arrays.
     """
 
     metadata = {
@@ -87,23 +93,17 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
         config = resolve_env_config(config, kwargs)
         self.config = config
         self.render_mode = config.render_mode
-        swarm = config.swarm
-        self.sim = SwarmSim(swarm, n_swarms=1, max_neighbours=config.max_neighbours)
-        self.layout = ObservationLayout(swarm.n_signals, config.max_neighbours)
-        self.horizon_s = config.max_cycles * swarm.dt_s
-        self.possible_agents = [f"{AGENT_PREFIX}{i}" for i in range(swarm.n_robots)]
+        self.task = Task(config, n_swarms=1)
+        self.sim = self.task.sim
+        self.layout = self.task.layout
+        self.horizon_s = self.task.horizon_s
+        self.possible_agents = [f"{AGENT_PREFIX}{i}" for i in range(config.swarm.n_robots)]
         self._index = {a: i for i, a in enumerate(self.possible_agents)}
         self._all_agents = frozenset(self.possible_agents)
         self.agents: list[str] = []
-        obs_space = self.layout.space()
-        act_space = spaces.MultiDiscrete([N_MOTIONS, N_UPDATES, swarm.n_signals])
-        self.observation_spaces = dict.fromkeys(self.possible_agents, obs_space)
-        self.action_spaces = dict.fromkeys(self.possible_agents, act_space)
-        n = swarm.n_robots
-        low = np.tile(np.array([-np.inf, -np.inf, -1, -1, 0, 0], dtype=np.float32), n)
-        high = np.tile(np.array([np.inf, np.inf, 1, 1, 1, 1], dtype=np.float32), n)
-        self.state_space = spaces.Box(low=low, high=high, dtype=np.float32)
-        self._renderer = None
+        self.observation_spaces = dict.fromkeys(self.possible_agents, self.task.observation_space)
+        self.action_spaces = dict.fromkeys(self.possible_agents, self.task.action_space)
+        self.state_space = self.task.state_space()
         self._window = None
         self._has_reset = False
 
@@ -118,16 +118,13 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
     def reset(self, seed: int | None = None, options: dict | None = None):
         """Start a new episode; ``seed`` makes it reproducible. ``options`` is accepted for
         API compatibility and currently unused."""
-        if seed is not None and not isinstance(seed, int | np.integer):
-            raise ValueError(f"seed must be an integer or None, got {seed!r}")
-        self.sim.reset(seed=None if seed is None else int(seed))
+        obs = self.task.reset(seed=seed)[0]
         self.agents = list(self.possible_agents)
         self._has_reset = True
-        obs = self._observations()
         infos = {a: {} for a in self.agents}
         if self.render_mode == "human":
             self.render()
-        return obs, infos
+        return dict(zip(self.agents, obs, strict=True)), infos
 
     def step(self, actions: dict[str, Any]):
         """Advance one control step. ``actions`` maps every live agent to 3 integers."""
@@ -136,20 +133,16 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
         if not self.agents:
             raise RuntimeError("the episode is over (all agents truncated); call reset()")
         batch = self._actions_to_array(actions)  # checked by sim.check_actions
-        self.sim._step_checked(batch)
-        shares = reward_shares(self.sim, REWARD_TERMS)
-        per_robot = combine(shares, self.config.reward_weights)[0]
-        swarm_reward = float(per_robot.sum())
+        res = self.task.step(batch, validated=True)
+        swarm_reward = float(res.swarm_reward[0])
         if self.config.reward == "shared":
             rewards = dict.fromkeys(self.agents, swarm_reward)
         else:
-            rewards = dict(zip(self.agents, per_robot.tolist(), strict=True))
-        sums = np.stack([share[0] for share in shares.values()]).sum(axis=-1)  # = share[0].sum()
-        terms = dict(zip(shares, sums.tolist(), strict=True))
-        info = {"reward_terms": terms, "reward_swarm": swarm_reward}
+            rewards = dict(zip(self.agents, res.rewards[0].tolist(), strict=True))
+        info = {"reward_terms": res.reward_terms(0), "reward_swarm": swarm_reward}
         infos = {a: info for a in self.agents}
-        obs = self._observations()
-        done = int(self.sim.steps[0]) >= self.config.max_cycles
+        obs = dict(zip(self.agents, res.observations[0], strict=True))
+        done = bool(res.truncated[0])
         terminations = dict.fromkeys(self.agents, False)
         truncations = dict.fromkeys(self.agents, done)
         if done:
@@ -169,7 +162,7 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
                 batch = None
             if batch is not None and batch.shape == (len(self.agents), 3):
                 try:
-                    return self.sim.check_actions(batch[None])
+                    return self.task.check_actions(batch[None])
                 except ValueError as err:
                     raise ValueError(f"invalid action: {err}") from None
         return self._actions_to_array_checked(actions)
@@ -192,30 +185,20 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
                 raise ValueError(f"action of {agent} must have shape (3,), got {a.shape}")
             rows.append(a)
         try:
-            return self.sim.check_actions(np.stack(rows)[None])
+            return self.task.check_actions(np.stack(rows)[None])
         except ValueError as err:
             raise ValueError(f"invalid action: {err}") from None
 
-    def _observations(self) -> dict[str, np.ndarray]:
-        obs = build_observations(self.sim, self.layout, self.horizon_s)[0]
-        return dict(zip(self.agents, obs, strict=True))
-
     def state(self) -> np.ndarray:
         """Global state ``(6 N,)`` float32 for centralised critics (see module docstring)."""
-        sim, h = self.sim, self.sim.field.roi_half_width_m
-        st = np.stack(
-            [sim.pos[0, :, 0] / h, sim.pos[0, :, 1] / h, np.cos(sim.heading[0]),
-             np.sin(sim.heading[0]), sim.estimate[0] / LIGHT_MAX, sim.light[0] / LIGHT_MAX],
-            axis=-1,
-        )
-        return st.astype(np.float32).reshape(-1)
+        return self.task.state(0)
 
     # ------------------------------------------------------------------ analysis
     def metrics(self) -> dict[str, float]:
         """The paper's metrics of the current true state (see ``kilo_env.measure``)."""
         if not self._has_reset:
             raise RuntimeError("call reset() before metrics()")
-        return swarm_metrics(self.sim, 0)
+        return self.task.metrics(0)
 
     @property
     def positions(self) -> np.ndarray:
@@ -242,7 +225,7 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
             warnings.warn("render() called without a render_mode; pass render_mode=...",
                           stacklevel=2)
             return None
-        frame = self._frame()
+        frame = self.task.frame(0)
         if self.render_mode == "rgb_array":
             return frame
         if self._window is None:
@@ -252,24 +235,64 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
         self._window.show(frame)
         return None
 
-    def _frame(self) -> np.ndarray:
-        if self._renderer is None:
-            from kilo_env.rendering import Renderer
-
-            cfg = self.config
-            self._renderer = Renderer(
-                self.sim.field,
-                size_px=cfg.render_size_px,
-                extent_m=cfg.render_extent_m,
-                roi_half_width_m=self.sim.field.roi_half_width_m,
-                r_robot_m=cfg.swarm.radius_m,
-            )
-        links = self.sim.swarm_links(0)
-        return self._renderer.frame(
-            self.sim.pos[0], self.sim.estimate[0], links=links, t_s=float(self.sim.time_s[0])
-        )
-
     def close(self) -> None:
         if self._window is not None:
             self._window.close()
             self._window = None
+
+
+# ---------------------------------------------------------------------- PettingZoo names
+
+
+class ActionCheckWrapper(BaseWrapper):
+    """An AEC wrapper that rejects an action outside the agent's space at once, with a
+    ``ValueError`` naming the agent (PettingZoo's ``AssertOutOfBoundsWrapper``, but with the
+    env's error type); the ParallelEnv would only see it at the end of the cycle."""
+
+    def step(self, action: Any) -> None:
+        agent = self.agent_selection
+        if not (action is None and (self.terminations[agent] or self.truncations[agent])):
+            nvec = self.action_space(agent).nvec
+            a = np.asarray(action)
+            ok = (a.shape == nvec.shape and a.dtype.kind in "iuf" and bool(np.isfinite(a).all())
+                  and bool((a == np.round(a)).all()) and bool((a >= 0).all())
+                  and bool((a < nvec).all()))
+            if not ok:
+                raise ValueError(f"action of {agent} must be 3 integers in 0..{nvec - 1}, "
+                                 f"got {action!r}")
+        super().step(action)
+
+
+def parallel_env(**kwargs: Any) -> raw_env:
+    """The ParallelEnv; keywords as :class:`raw_env`."""
+    return raw_env(**kwargs)
+
+
+def env(**kwargs: Any) -> AECEnv:
+    """The AEC form (PettingZoo's ``parallel_to_aec``, an immediate action check and the
+    order-enforcing wrapper, as PettingZoo's own environments); keywords as :class:`raw_env`."""
+    aec = parallel_to_aec_wrapper(raw_env(**kwargs))
+    return OrderEnforcingWrapper(ActionCheckWrapper(aec))
+
+
+REGISTERED: dict[str, dict[str, Any]] = {
+    "kilo_env/kilobots-v0": {},
+    "kilo_env/kilobots_radial-v0": {"field": "radial"},
+    "kilo_env/kilobots_ramp-v0": {"field": "ramp"},
+    "kilo_env/kilobots_gaussian-v0": {"field": "gaussian"},
+}
+"""The environment ids :func:`register_envs` adds to PettingZoo's registries (``"parallel"``
+and ``"aec"``), with their default keywords."""
+
+
+def register_envs() -> None:
+    """Register :data:`REGISTERED` with PettingZoo (``pettingzoo.make("parallel", id)`` /
+    ``pettingzoo.make("aec", id)``); ids already registered are left alone."""
+    import pettingzoo
+
+    for env_id, kwargs in REGISTERED.items():
+        if env_id not in pettingzoo.parallel_registry:
+            pettingzoo.register("parallel", env_id, entry_point=f"{__name__}:parallel_env",
+                                kwargs=dict(kwargs))
+        if env_id not in pettingzoo.aec_registry:
+            pettingzoo.register("aec", env_id, entry_point=f"{__name__}:env", kwargs=dict(kwargs))

@@ -1,4 +1,4 @@
-"""Swarm metrics (SPEC section 4): estimation errors, coverage, network and ROI statistics.
+"""Swarm metrics (as in the paper): estimation errors, coverage, network and ROI statistics.
 
 All functions are pure and vectorised over robots. Units: metres for positions and
 distances, m^2 for areas; estimation errors are in the squared units of the values passed
@@ -16,8 +16,8 @@ from __future__ import annotations
 import networkx as nx
 import numpy as np
 
-from kilo_env import _fast
-from kilo_env._fast import njit
+from kilo_env import backend as kb
+from kilo_env.backend import njit
 
 __all__ = [
     "averaging_matrix",
@@ -241,7 +241,7 @@ def connected_component_labels(i, j, n: int) -> np.ndarray:
     parent = np.arange(n, dtype=np.int64)
     if i.size == 0:
         return parent
-    if (_fast.get_backend() == "numba" and i.size == j.size
+    if (kb.get_backend() == "numba" and i.size == j.size
             and min(i.min(), j.min()) >= 0 and max(i.max(), j.max()) < n):
         return union_find_labels(i, j, n)  # union-find, the same labels
     while True:

@@ -28,6 +28,7 @@ import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
 from kilo_env.atomic import atomic_path
+from kilo_env.checks import is_int, is_number, number_above
 from kilo_env.fields import LIGHT_MAX, ROI_HALF_WIDTH_M, Field, make_field
 
 __all__ = ["VIRIDIS_STOPS", "HumanWindow", "Renderer", "colormap", "save_animation"]
@@ -87,14 +88,6 @@ def _font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
         return ImageFont.load_default()
 
 
-def _positive(name: str, value: float) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-    if value <= 0:
-        raise ValueError(f"{name} must be > 0, got {value!r}")
-    return float(value)
-
-
 class Renderer:
     """Draws frames of a swarm on ``field``.
 
@@ -115,14 +108,14 @@ class Renderer:
         r_robot_m: float = 0.0165,
     ) -> None:
         self.field: Field = make_field(field)
-        if isinstance(size_px, bool) or not isinstance(size_px, int | np.integer):
+        if not is_int(size_px):
             raise ValueError(f"size_px must be an integer, got {size_px!r}")
         if not 64 <= int(size_px) <= 8192:
             raise ValueError(f"size_px must be in [64, 8192], got {size_px}")
         self.size_px = int(size_px)
-        self.extent_m = _positive("extent_m", extent_m)
-        self.roi_half_width_m = _positive("roi_half_width_m", roi_half_width_m)
-        self.r_robot_m = _positive("r_robot_m", r_robot_m)
+        self.extent_m = float(number_above("extent_m", extent_m, 0))
+        self.roi_half_width_m = float(number_above("roi_half_width_m", roi_half_width_m, 0))
+        self.r_robot_m = float(number_above("r_robot_m", r_robot_m, 0))
         self.px_per_m = self.size_px / (2.0 * self.extent_m)
         self.r_robot_px = max(3.0, self.r_robot_m * self.px_per_m)
 
@@ -402,7 +395,7 @@ class Renderer:
             raise ValueError(
                 f"estimates must be finite; robots {bad[:10].tolist()} have non-finite estimates"
             )
-        if isinstance(t_s, bool) or not isinstance(t_s, int | float | np.number):
+        if not is_number(t_s):
             raise ValueError(f"t_s must be a number, got {t_s!r}")
         if not math.isfinite(float(t_s)):
             raise ValueError(f"t_s must be finite, got {t_s!r}")
@@ -607,10 +600,7 @@ def save_animation(frames: list[np.ndarray], path: str | os.PathLike[str], fps: 
             raise ValueError(
                 f"all frames must have the same shape; frame 0 is {shape}, frame {k} is {a.shape}"
             )
-    if isinstance(fps, bool) or not isinstance(fps, int | float) or not math.isfinite(fps):
-        raise ValueError(f"fps must be a finite number > 0, got {fps!r}")
-    if fps <= 0:
-        raise ValueError(f"fps must be a finite number > 0, got {fps!r}")
+    number_above("fps", fps, 0)
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in _SUFFIXES:

@@ -1,71 +1,153 @@
 """Dimensionless reward terms built from the paper's error metrics, with per-robot shares.
 
-Every term is a cost >= 0, computed for every swarm of the batch as per-robot shares
-``(B, N)`` that sum over the robots to the swarm's value:
+Every term is a cost >= 0 (trueness may be negative per robot), computed for every swarm of the
+batch as per-robot shares ``(B, N)`` that sum over the robots to the swarm's value. The terms
+are declared once, in :data:`REWARD_TERM_SPECS`; ``config.REWARD_TERMS``, the table below and
+the allowed keys of ``reward_weights`` all derive from it:
 
-================== ==========================================================================
-accuracy           information-domain E_A / Var_ROI(field); share (z_i - z_gt)^2 / (N Var)
-trueness           E_T / Var; share (z_i - z_gt)(z_col - z_gt) / (N Var)
-precision          E_P / Var; share (z_i - z_col)^2 / (N Var)
-spatial_*          the same with z_i = the field at robot i's true position
-lost               fraction of robots outside the giant component of the r_comm link graph
-outside_roi        fraction of robots outside the region of interest
-================== ==========================================================================
+{table}
 
 The reward is ``-sum_k w_k * term_k``: per robot (``"local"``, shares) or the swarm's sum for
 every robot (``"shared"``).
+
+To add a term, append a :class:`RewardTerm` (name, doc, shares function) to
+:data:`REWARD_TERM_SPECS`; both backends compute it with its function (the compiled kernel
+computes only the built-in terms of ``_KERNEL_TERMS``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
 
 import numpy as np
 
-from kilo_env._fast import njit
-from kilo_env.config import REWARD_TERMS
-from kilo_env.core import SwarmSim
+from kilo_env.backend import njit
 from kilo_env.metrics import connected_component_labels, error_shares, union_find_labels
 
-
-def reward_shares(sim: SwarmSim, terms: tuple[str, ...] = REWARD_TERMS) -> dict[str, np.ndarray]:
-    """Per-robot shares ``(B, N)`` of the requested reward terms (computed by
-    ``sim.backend``; both backends give the same values)."""
-    field = sim.field
-    if field.time_varying:
-        times = [float(t) for t in sim.time_s]
-        z_gt = np.array([field.z_gt(t) for t in times])
-        var = np.array([field.variance(t) for t in times])[:, None]
-    else:
-        z_gt = np.full(sim.n_swarms, field.z_gt())
-        var = np.full((sim.n_swarms, 1), field.variance())
-    if sim.backend == "numba":
-        return _shares_numba(sim, terms, z_gt, var)
-    out: dict[str, np.ndarray] = {}
-    for prefix, values in (("", sim.estimate), ("spatial_", None)):
-        wanted = [f"{prefix}{name}" for name in ("trueness", "precision", "accuracy")]
-        if not any(w in terms for w in wanted):
-            continue
-        if values is None:
-            values = sim.true_field()
-        shares = error_shares(values, z_gt)
-        for name, share in zip(wanted, shares, strict=True):
-            if name in terms:
-                out[name] = share / var
-    n = sim.n_robots
-    if "lost" in terms:
-        out["lost"] = (~in_giant_component(sim)) / n
-    if "outside_roi" in terms:
-        h = field.roi_half_width_m
-        outside = np.any(np.abs(sim.pos) > h, axis=-1)
-        out["outside_roi"] = outside / n
-    return out
+# ``sim`` below is a :class:`kilo_env.core.SwarmSim` (not imported: ``kilo_env.config`` takes
+# the term names from this module, and the core imports the config).
+Sim = Any
 
 
-def _shares_numba(sim: SwarmSim, terms: tuple[str, ...], z_gt: np.ndarray,
-                  var: np.ndarray) -> dict[str, np.ndarray]:
-    """:func:`reward_shares` with one compiled kernel; the means are numpy's, so every share
-    is bit for bit the numpy path's. The shares are views of one ``(8, B, N)`` array."""
+class ShareInputs:
+    """What the terms of one step are computed from: the simulator, the ground truth of every
+    swarm, and quantities several terms share (computed once, on first use)."""
+
+    def __init__(self, sim: Sim):
+        self.sim = sim
+        z_gt, var = ground_truth(sim)
+        self.z_gt = z_gt
+        """``(B,)`` the field's mean over the ROI."""
+        self.var = var[:, None]
+        """``(B, 1)`` the field's variance over the ROI."""
+
+    @cached_property
+    def estimate_errors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per-robot (trueness, precision, accuracy) shares of the estimates, / Var."""
+        return tuple(s / self.var for s in error_shares(self.sim.estimate, self.z_gt))
+
+    @cached_property
+    def spatial_errors(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The same with z_i = the field at robot i's true position."""
+        return tuple(s / self.var for s in error_shares(self.sim.true_field(), self.z_gt))
+
+    @cached_property
+    def giant(self) -> np.ndarray:
+        """``(B, N)`` whether each robot is in its swarm's giant link component."""
+        return in_giant_component(self.sim)
+
+
+@dataclass(frozen=True)
+class RewardTerm:
+    """One reward term: ``shares(inputs) -> (B, N)`` per-robot shares of a dimensionless cost."""
+
+    name: str
+    doc: str
+    shares: Callable[[ShareInputs], np.ndarray]
+
+
+def _outside_roi(x: ShareInputs) -> np.ndarray:
+    h = x.sim.field.roi_half_width_m
+    return np.any(np.abs(x.sim.pos) > h, axis=-1) / x.sim.n_robots
+
+
+REWARD_TERM_SPECS: tuple[RewardTerm, ...] = (
+    RewardTerm("accuracy", "information-domain E_A / Var_ROI(field); share "
+               "(z_i - z_gt)^2 / (N Var)", lambda x: x.estimate_errors[2]),
+    RewardTerm("trueness", "E_T / Var; share (z_i - z_gt)(z_col - z_gt) / (N Var)",
+               lambda x: x.estimate_errors[0]),
+    RewardTerm("precision", "E_P / Var; share (z_i - z_col)^2 / (N Var)",
+               lambda x: x.estimate_errors[1]),
+    RewardTerm("spatial_accuracy", "accuracy with z_i = the field at robot i's true position",
+               lambda x: x.spatial_errors[2]),
+    RewardTerm("spatial_trueness", "trueness with z_i = the field at robot i's true position",
+               lambda x: x.spatial_errors[0]),
+    RewardTerm("spatial_precision", "precision with z_i = the field at robot i's true "
+               "position", lambda x: x.spatial_errors[1]),
+    RewardTerm("lost", "fraction of robots outside the giant component of the r_comm link "
+               "graph", lambda x: (~x.giant) / x.sim.n_robots),
+    RewardTerm("outside_roi", "fraction of robots outside the region of interest",
+               _outside_roi),
+)
+"""The reward terms, declared once (see the module docstring)."""
+
+REWARD_TERMS: tuple[str, ...] = tuple(t.name for t in REWARD_TERM_SPECS)
+"""Names of every reward term, in declaration order (re-exported by ``kilo_env.config``)."""
+_SPECS = {t.name: t for t in REWARD_TERM_SPECS}
+if len(_SPECS) != len(REWARD_TERM_SPECS):
+    raise ValueError(f"REWARD_TERM_SPECS has duplicate names: {REWARD_TERMS}")
+
+_KERNEL_TERMS = ("accuracy", "trueness", "precision", "spatial_accuracy", "spatial_trueness",
+                 "spatial_precision", "lost", "outside_roi")
+"""The terms :func:`shares_kernel` computes, in its output order."""
+_KERNEL_INDEX = {name: k for k, name in enumerate(_KERNEL_TERMS)}
+
+
+def term_table() -> str:
+    """The reST table of :data:`REWARD_TERM_SPECS` (name, doc), as in the module docstring."""
+    w = max(len(t.name) for t in REWARD_TERM_SPECS)
+    rule = "=" * w + " " + "=" * (99 - w)
+    rows = [f"{t.name:<{w}} {t.doc}" for t in REWARD_TERM_SPECS]
+    return "\n".join([rule, *rows, rule])
+
+
+if __doc__:  # None under python -OO
+    __doc__ = __doc__.format(table=term_table())  # the table derives from the registry
+
+
+def check_terms(terms: tuple[str, ...]) -> tuple[str, ...]:
+    """``terms`` as a tuple, or ValueError naming an unknown one."""
+    terms = tuple(terms)
+    unknown = [t for t in terms if t not in _SPECS]
+    if unknown:
+        raise ValueError(f"unknown reward term(s) {unknown}; allowed terms: {REWARD_TERMS}")
+    return terms
+
+
+def ground_truth(sim: Sim) -> tuple[np.ndarray, np.ndarray]:
+    """``(z_gt (B,), variance (B,))`` of every swarm, float64 (``SwarmSim.ground_truth``)."""
+    z_gt, var = sim.ground_truth()
+    return np.asarray(z_gt, dtype=np.float64), np.asarray(var, dtype=np.float64)
+
+
+def reward_shares(sim: Sim, terms: tuple[str, ...] = REWARD_TERMS) -> dict[str, np.ndarray]:
+    """Per-robot shares ``(B, N)`` of the requested reward terms, in declaration order
+    (computed by ``sim.backend``; both backends give the same values)."""
+    wanted = set(check_terms(terms))
+    terms = tuple(t for t in REWARD_TERMS if t in wanted)
+    inputs = ShareInputs(sim)
+    kernel: dict[str, np.ndarray] = {}
+    if sim.backend == "numba" and any(t in _KERNEL_INDEX for t in terms):
+        kernel = _shares_numba(sim, terms, inputs)
+    return {t: kernel[t] if t in kernel else _SPECS[t].shares(inputs) for t in terms}
+
+
+def _shares_numba(sim: Sim, terms: tuple[str, ...], inputs: ShareInputs) -> dict[str, np.ndarray]:
+    """The built-in terms of ``terms`` with one compiled kernel; the means are numpy's, so
+    every share is bit for bit the numpy path's. The shares are views of one array."""
     b, n = sim.n_swarms, sim.n_robots
     want_est = any(t in terms for t in ("accuracy", "trueness", "precision"))
     want_sp = any(t in terms for t in ("spatial_accuracy", "spatial_trueness",
@@ -75,22 +157,15 @@ def _shares_numba(sim: SwarmSim, terms: tuple[str, ...], z_gt: np.ndarray,
     zc_est = est.mean(axis=-1) if want_est and n else np.zeros(b)
     spatial = np.asarray(sim.true_field(), dtype=np.float64) if want_sp else est
     zc_sp = spatial.mean(axis=-1) if want_sp and n else np.zeros(b)
-    giant = in_giant_component(sim) if want_lost else np.zeros((b, n), dtype=bool)
-    out = np.empty((len(REWARD_TERMS), b, n))
-    shares_kernel(out, est, zc_est, spatial, zc_sp, np.asarray(z_gt, dtype=np.float64),
-                        np.asarray(var, dtype=np.float64).reshape(b), giant, sim.pos,
-                        float(sim.field.roi_half_width_m), want_est, want_sp, want_lost,
-                        "outside_roi" in terms)
-    return {name: out[_TERM_INDEX[name]] for name in _NUMPY_ORDER if name in terms}
+    giant = inputs.giant if want_lost else np.zeros((b, n), dtype=bool)
+    out = np.empty((len(_KERNEL_TERMS), b, n))
+    shares_kernel(out, est, zc_est, spatial, zc_sp, inputs.z_gt, inputs.var.reshape(b), giant,
+                  sim.pos, float(sim.field.roi_half_width_m), want_est, want_sp, want_lost,
+                  "outside_roi" in terms)
+    return {name: out[_KERNEL_INDEX[name]] for name in terms if name in _KERNEL_INDEX}
 
 
-_TERM_INDEX = {name: k for k, name in enumerate(REWARD_TERMS)}
-_NUMPY_ORDER = tuple(f"{p}{name}" for p in ("", "spatial_")
-                     for name in ("trueness", "precision", "accuracy")) + ("lost", "outside_roi")
-"""The key order of the numpy path's dict."""
-
-
-def in_giant_component(sim: SwarmSim) -> np.ndarray:
+def in_giant_component(sim: Sim) -> np.ndarray:
     """Whether each robot is in its swarm's largest link component, ``(B, N)`` bool
     (ties go to the component with the smallest robot index)."""
     b, n = sim.n_swarms, sim.n_robots
@@ -149,7 +224,7 @@ def giant_kernel(li, lj, b, n):
 def shares_kernel(out, est, zc_est, spatial, zc_sp, z_gt, var, giant, pos, half_width,
                   want_est, want_sp, want_lost, want_out):
     """Every reward term's per-robot shares into ``out`` ``(8, B, N)``, in the order of
-    ``config.REWARD_TERMS`` (accuracy, trueness, precision, the spatial three, lost,
+    ``_KERNEL_TERMS`` (accuracy, trueness, precision, the spatial three, lost,
     outside_roi), as ``reward.reward_shares``; only the wanted groups are written."""
     b = est.shape[0]
     n = est.shape[1]

@@ -4,7 +4,7 @@
 of ``n_robots`` robots directly: ``num_envs = n_swarms * n_robots`` slots, slot
 ``b * n_robots + i`` being robot ``i`` of swarm ``b``. A single policy acting on all slots is
 a *shared* decentralised policy: each robot decides from its own observation row only.
-All swarms advance in one ``SwarmSim.step`` call; nothing loops over robots in Python.
+All swarms advance in one ``Task.step`` call; nothing loops over robots in Python.
 
 SB3's VecEnv rules, as :class:`~stable_baselines3.common.vec_env.DummyVecEnv` follows them:
 
@@ -25,6 +25,12 @@ SB3's VecEnv rules, as :class:`~stable_baselines3.common.vec_env.DummyVecEnv` fo
 - the slots share one simulator, so ``get_attr`` / ``set_attr`` / ``env_method`` act on this
   object (one result per requested slot) and ``env_is_wrapped`` is False for every slot.
 
+Observations, rewards, the time limit and the infos' values come from one
+:class:`kilo_env.task.Task` of ``n_swarms`` swarms, as in the ParallelEnv (a face of the same
+task for one swarm); this class only lays them out as slots. stable-baselines3 is an optional
+extra: without it, importing this module raises an ``ImportError`` naming
+``pip install 'kilo_env[training]'``.
+
 Rewards follow the ParallelEnv: ``reward="shared"`` gives every robot its swarm's reward,
 ``"local"`` each robot its own share (see :mod:`kilo_env.reward`).
 
@@ -39,16 +45,18 @@ from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
-from gymnasium import spaces
-from stable_baselines3.common.vec_env import VecEnv
-from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
 
-from kilo_env.actions import N_MOTIONS, N_UPDATES
-from kilo_env.config import REWARD_TERMS, EnvConfig, resolve_env_config
-from kilo_env.core import SwarmSim
-from kilo_env.measure import swarm_metrics
-from kilo_env.observation import ObservationLayout, build_observations
-from kilo_env.reward import combine, reward_shares
+try:
+    from stable_baselines3.common.vec_env import VecEnv
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices, VecEnvStepReturn
+except ImportError as err:  # an optional extra
+    raise ImportError(
+        "kilo_env.vec_env.KiloVecEnv needs stable-baselines3, an optional extra: "
+        "pip install 'kilo_env[training]'"
+    ) from err
+
+from kilo_env.config import EnvConfig, resolve_env_config
+from kilo_env.task import Task
 
 __all__ = ["KiloVecEnv"]
 
@@ -71,36 +79,34 @@ class KiloVecEnv(VecEnv):
             raise ValueError(f"KiloVecEnv renders only 'rgb_array', got {config.render_mode!r}")
         self.config = config
         self.render_mode = config.render_mode
-        self.n_swarms = int(n_swarms)
-        self.n_robots = config.swarm.n_robots
-        self.max_cycles = config.max_cycles
-        self.sim = SwarmSim(config.swarm, n_swarms=self.n_swarms,
-                            max_neighbours=config.max_neighbours)
-        self.layout = ObservationLayout(config.swarm.n_signals, config.max_neighbours)
-        self.horizon_s = config.max_cycles * config.swarm.dt_s
-        self._weights = {t: w for t, w in config.reward_weights.items() if w != 0.0}
+        self.task = Task(config, n_swarms=int(n_swarms))
+        self.n_swarms = self.task.n_swarms
+        self.n_robots = self.task.n_robots
+        self.max_cycles = self.task.max_cycles
+        self.sim = self.task.sim
+        self.layout = self.task.layout
+        self.horizon_s = self.task.horizon_s
         self._actions: np.ndarray | None = None
-        self._renderer = None
-        self._term_sums = np.zeros((self.n_swarms, len(REWARD_TERMS)))
         self._has_reset = False
-        self.last_shares: dict[str, np.ndarray] = {}
-        """Unweighted per-robot shares ``(B, N)`` of every reward term at the last step."""
-        obs_space = self.layout.space()
-        act_space = spaces.MultiDiscrete([N_MOTIONS, N_UPDATES, config.swarm.n_signals])
-        super().__init__(self.n_swarms * self.n_robots, obs_space, act_space)
+        super().__init__(self.n_swarms * self.n_robots, self.task.observation_space,
+                         self.task.action_space)
         self.metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    @property
+    def last_shares(self) -> dict[str, np.ndarray]:
+        """Unweighted per-robot shares ``(B, N)`` of every reward term at the last step."""
+        return self.task.last_shares
 
     # ------------------------------------------------------------------ VecEnv API
     def reset(self) -> np.ndarray:
         """Start every swarm; returns the first observations ``(num_envs, D)`` float32."""
         seed = self._seeds[0]
-        self.sim.reset(seed=None if seed is None else int(seed))
-        self._term_sums[:] = 0.0
+        obs = self.task.reset(seed=None if seed is None else int(seed))
         self._has_reset = True
         self._reset_seeds()
         self._reset_options()
         self.reset_infos = [{} for _ in range(self.num_envs)]
-        return self._observations()
+        return obs.reshape(self.num_envs, self.layout.size)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
@@ -113,17 +119,11 @@ class KiloVecEnv(VecEnv):
         actions, self._actions = self._actions, None
         if actions.shape[:1] != (self.num_envs,):
             raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {actions.shape}")
-        self.sim.step(actions.reshape(self.n_swarms, self.n_robots, -1))
-        shares = reward_shares(self.sim, REWARD_TERMS)
-        self.last_shares = shares
-        per_robot = combine(shares, self._weights)
-        if self.config.reward == "shared":
-            per_robot = np.repeat(per_robot.sum(axis=1, keepdims=True), self.n_robots, axis=1)
-        rewards = per_robot.reshape(-1).astype(np.float32)
-        self._term_sums += np.stack([shares[t].sum(axis=1) for t in REWARD_TERMS], axis=-1)
-        obs = self._observations()
+        res = self.task.step(actions.reshape(self.n_swarms, self.n_robots, -1))
+        rewards = res.rewards.reshape(-1).astype(np.float32)
+        obs = res.observations.reshape(self.num_envs, self.layout.size)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        finished = np.flatnonzero(self.sim.steps >= self.max_cycles)
+        finished = np.flatnonzero(res.truncated)
         dones = np.zeros((self.n_swarms, self.n_robots), dtype=bool)
         if finished.size:
             dones[finished] = True
@@ -135,23 +135,18 @@ class KiloVecEnv(VecEnv):
         first observations into ``obs``."""
         n = self.n_robots
         for b in finished:
-            metrics = swarm_metrics(self.sim, int(b))
-            terms = dict(zip(REWARD_TERMS, self._term_sums[b].tolist(), strict=True))
+            episode = self.task.episode_info(int(b))
             for slot in range(b * n, (b + 1) * n):
                 infos[slot].update({
                     "TimeLimit.truncated": True,
                     "terminal_observation": obs[slot].copy(),
-                    "episode_metrics": metrics,
-                    "episode_reward_terms": terms,
-                    "swarm": int(b),
+                    **episode,
                 })
-        self.sim.reset(swarms=finished)
-        self._term_sums[finished] = 0.0
-        fresh = self._observations().reshape(self.n_swarms, n, -1)
+        fresh = self.task.reset(swarms=finished)
         obs.reshape(self.n_swarms, n, -1)[finished] = fresh[finished]
 
     def close(self) -> None:
-        self._renderer = None
+        self.task.close()
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seed the next :meth:`reset` (the swarms share one generator, seeded with ``seed``);
@@ -193,10 +188,10 @@ class KiloVecEnv(VecEnv):
         """The paper's metrics of swarm ``swarm`` now (:func:`kilo_env.measure.swarm_metrics`)."""
         if not self._has_reset:
             raise RuntimeError("call reset() before metrics()")
-        return swarm_metrics(self.sim, swarm)
+        return self.task.metrics(swarm)
 
     def get_images(self) -> Sequence[np.ndarray | None]:
-        return [self._frame(b) for b in range(self.n_swarms)]
+        return [self.task.frame(b) for b in range(self.n_swarms)]
 
     def render(self, mode: str | None = None) -> np.ndarray | None:
         """An ``(S, S, 3)`` uint8 frame of swarm 0 (``render_mode="rgb_array"``)."""
@@ -206,21 +201,4 @@ class KiloVecEnv(VecEnv):
 
             warnings.warn("KiloVecEnv.render needs render_mode='rgb_array'", stacklevel=2)
             return None
-        return self._frame(0)
-
-    def _frame(self, swarm: int) -> np.ndarray:
-        if self._renderer is None:
-            from kilo_env.rendering import Renderer
-
-            cfg = self.config
-            self._renderer = Renderer(self.sim.field, size_px=cfg.render_size_px,
-                                      extent_m=cfg.render_extent_m,
-                                      roi_half_width_m=self.sim.field.roi_half_width_m,
-                                      r_robot_m=cfg.swarm.radius_m)
-        return self._renderer.frame(self.sim.pos[swarm], self.sim.estimate[swarm],
-                                    links=self.sim.swarm_links(swarm),
-                                    t_s=float(self.sim.time_s[swarm]))
-
-    def _observations(self) -> np.ndarray:
-        obs = build_observations(self.sim, self.layout, self.horizon_s)
-        return obs.reshape(self.num_envs, self.layout.size)
+        return self.task.frame(0)

@@ -25,11 +25,11 @@ def trajectories(backend: str) -> dict[str, np.ndarray]:
     """Arrays of three seeded runs on ``backend``: random actions in a ParallelEnv, the
     paper's controller, and a 3-swarm VecEnv with local rewards and auto-resets."""
     import kilo_env
-    from kilo_env import _fast
+    from kilo_env import backend as kb
     from kilo_env.vec_env import KiloVecEnv
 
     out: dict[str, np.ndarray] = {}
-    with _fast.use_backend(backend):
+    with kb.use_backend(backend):
         env = kilo_env.parallel_env(n_robots=30, field="ramp", max_cycles=60)
         obs, _ = env.reset(seed=7)
         rng = np.random.default_rng(3)

@@ -669,3 +669,28 @@ def test_constructor_accepts_numpy_integers():
     sim = SwarmSim(SwarmConfig(n_robots=4), n_swarms=np.int64(2), max_neighbours=np.int32(3))
     sim.reset(seed=0)
     assert sim.pos.shape == (2, 4, 2) and sim.nb_mask.shape == (2, 4, 3)
+
+
+def test_step_validated_skips_the_check_and_matches_step():
+    cfg = SwarmConfig(n_robots=12)
+    x, y = SwarmSim(cfg, n_swarms=2), SwarmSim(cfg, n_swarms=2)
+    x.reset(seed=4)
+    y.reset(seed=4)
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        a = np.stack([rng.integers(0, hi, size=(2, 12)) for hi in x.action_nvec], -1)
+        x.step(a)
+        y.step(y.check_actions(a), validated=True)
+    np.testing.assert_array_equal(x.pos, y.pos)
+    np.testing.assert_array_equal(x.estimate, y.estimate)
+    y._step_checked(y.check_actions(a))  # the old name, kept for callers not yet switched
+    assert y.steps[0] == 6
+
+
+def test_ground_truth_is_per_swarm():
+    sim = SwarmSim(SwarmConfig(n_robots=5), n_swarms=3)
+    sim.reset(seed=1)
+    z_gt, var = sim.ground_truth()
+    assert z_gt.shape == (3,) and var.shape == (3,)
+    np.testing.assert_allclose(z_gt, sim.field.z_gt())
+    np.testing.assert_allclose(var, sim.field.variance())

@@ -12,16 +12,16 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from kilo_env import _fast
-from kilo_env import neighbours as nb
+from kilo_env import backend as kb
+from kilo_env import pairs as nb
 from kilo_env.config import REWARD_TERMS, SwarmConfig
 from kilo_env.core import SwarmSim, resolve_contacts
 from kilo_env.metrics import connected_component_labels
-from kilo_env.neighbours import DENSE_MAX_N, default_method, pairs_within
 from kilo_env.observation import ObservationLayout, build_observations
+from kilo_env.pairs import DENSE_MAX_N, default_method, pairs_within
 from kilo_env.reward import in_giant_component, reward_shares
 
-pytestmark = pytest.mark.skipif(not _fast.HAVE_NUMBA, reason="numba is not installed")
+pytestmark = pytest.mark.skipif(not kb.HAVE_NUMBA, reason="numba is not installed")
 
 STATE = ("pos", "heading", "leg_gain", "estimate", "sample_count", "signal", "light",
          "light_prev", "last_action", "steps", "heard_count", "heard_sum", "nb_mask",
@@ -64,29 +64,29 @@ def assert_same_state(x: SwarmSim, y: SwarmSim) -> None:
 
 
 def test_backend_switch_and_validation(monkeypatch):
-    assert _fast.get_backend() in _fast.BACKENDS
-    with _fast.use_backend("numpy"):
+    assert kb.get_backend() in kb.BACKENDS
+    with kb.use_backend("numpy"):
         assert SwarmSim(SwarmConfig(n_robots=5)).backend == "numpy"
         assert default_method(10_000) == "tree" and default_method(40) == "dense"
-    with _fast.use_backend("numba"):
+    with kb.use_backend("numba"):
         assert SwarmSim(SwarmConfig(n_robots=5)).backend == "numba"
         assert default_method(40) == default_method(10_000) == "cells"
     with pytest.raises(ValueError, match="backend"):
-        _fast.set_backend("fortran")
+        kb.set_backend("fortran")
     with pytest.raises(ValueError, match="backend"):
         SwarmSim(SwarmConfig(n_robots=5), backend="gpu")
-    monkeypatch.setenv(_fast.ENV_VAR, "numpy")
-    assert _fast._backend_from_env() == "numpy"
-    monkeypatch.setenv(_fast.ENV_VAR, "auto")
-    assert _fast._backend_from_env() == "numba"
-    monkeypatch.setenv(_fast.ENV_VAR, "cuda")
-    with pytest.raises(ValueError, match=_fast.ENV_VAR):
-        _fast._backend_from_env()
-    monkeypatch.setenv(_fast.THREADS_VAR, "0")
-    with pytest.raises(ValueError, match=_fast.THREADS_VAR):
-        _fast._threads_from_env()
+    monkeypatch.setenv(kb.ENV_VAR, "numpy")
+    assert kb._backend_from_env() == "numpy"
+    monkeypatch.setenv(kb.ENV_VAR, "auto")
+    assert kb._backend_from_env() == "numba"
+    monkeypatch.setenv(kb.ENV_VAR, "cuda")
+    with pytest.raises(ValueError, match=kb.ENV_VAR):
+        kb._backend_from_env()
+    monkeypatch.setenv(kb.THREADS_VAR, "0")
+    with pytest.raises(ValueError, match=kb.THREADS_VAR):
+        kb._threads_from_env()
     with pytest.raises(ValueError, match="threads"):
-        _fast.set_threads(0)
+        kb.set_threads(0)
 
 
 # --------------------------------------------------------------------------- pair search
@@ -111,9 +111,9 @@ def test_cells_equal_the_numpy_search_bit_for_bit(n, radius):
 def test_cell_list_and_all_pairs_kernels_agree(brute_max):
     # the kernel's two strategies (cell list / all pairs) at the same sizes
     pos = np.random.default_rng(7).uniform(-0.3, 0.3, size=(4, 90, 2))
-    for mode in (_fast.MODE_SQRT, _fast.MODE_HYPOT):
-        i, j, d = _fast.pairs_batch(pos, 0.05, mode, brute_max)
-        i0, j0, d0 = _fast.pairs_batch(pos, 0.05, mode, 48)
+    for mode in (nb.MODE_SQRT, nb.MODE_HYPOT):
+        i, j, d = nb.pairs_batch(pos, 0.05, mode, brute_max)
+        i0, j0, d0 = nb.pairs_batch(pos, 0.05, mode, 48)
         np.testing.assert_array_equal(i, i0)
         np.testing.assert_array_equal(j, j0)
         np.testing.assert_array_equal(d, d0)
@@ -235,16 +235,16 @@ def test_parallel_kernel_equals_serial():
     x, y = twin_sims(5, 40, seed=6)
     x.backend = "numba"
     rng = np.random.default_rng(6)
-    old = _fast.get_threads()
+    old = kb.get_threads()
     try:
         for t in range(30):
             a = random_actions(rng, 5, 40)
-            _fast.set_threads(1)
+            kb.set_threads(1)
             x.step(a)
-            _fast.set_threads(3 if t % 2 else 2)
+            kb.set_threads(3 if t % 2 else 2)
             y.step(a)
     finally:
-        _fast.set_threads(old)
+        kb.set_threads(old)
     assert_same_state(x, y)
 
 
@@ -269,9 +269,9 @@ def test_components_union_find_equals_hook_and_jump():
     for n, e in ((1, 0), (50, 30), (500, 400), (2000, 2500)):
         i = rng.integers(0, n, size=e)
         j = rng.integers(0, n, size=e)
-        with _fast.use_backend("numpy"):
+        with kb.use_backend("numpy"):
             ref = connected_component_labels(i, j, n)
-        with _fast.use_backend("numba"):
+        with kb.use_backend("numba"):
             got = connected_component_labels(i, j, n)
         np.testing.assert_array_equal(got, ref)
         assert got.dtype == ref.dtype == np.int64

@@ -1,4 +1,4 @@
-"""Tests of kilo_env.neighbours.pairs_within: dense and KD-tree paths against brute force."""
+"""Tests of kilo_env.pairs.pairs_within: dense and KD-tree paths against brute force."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from kilo_env.neighbours import DENSE_MAX_N, pairs_within
+from kilo_env.pairs import DENSE_MAX_N, pairs_within
 
 
 def as_dict(pairs) -> dict[tuple[int, int], float]:

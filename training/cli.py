@@ -17,7 +17,7 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from kilo_env.checks import positive_int
+from kilo_env.checks import int_at_least, positive_int
 from kilo_env.fields import FIELD_NAMES
 
 
@@ -150,9 +150,10 @@ def run_rllib_train(args: argparse.Namespace) -> int:
         print("kilo-env train: error: --backend rllib needs Ray RLlib: pip install -e "
               "'.[training,scale]'", file=sys.stderr)
         return 2
-    env_runners = getattr(args, "env_runners", 0) or 0
-    if env_runners < 0:
-        print("kilo-env train: error: --env-runners must be >= 0", file=sys.stderr)
+    try:
+        env_runners = int_at_least("--env-runners", getattr(args, "env_runners", 0) or 0, 0)
+    except ValueError as err:
+        print(f"kilo-env train: error: {err}", file=sys.stderr)
         return 2
     try:
         config = config_from_args(args)
@@ -171,14 +172,20 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
     parser.description = (
         "Run the paper's controller, the individualistic control (t_sw), diffusion, random "
         "and any given PPO models on the same seeded episodes; write DIR/compare.md (table), "
-        "DIR/compare.json, DIR/error_curves.png and each policy's harness files.")
+        "DIR/compare.json, DIR/error_curves.png and each policy's harness files. With "
+        "--suite NAME: the same policies on a named suite of fixed fields and episode seeds "
+        "(paper, train, test); one table per metric, DIR/suite_NAME.json and "
+        "DIR/suite_NAME.png.")
     parser.add_argument("--ppo", action="append", default=[], metavar="PATH",
                         help="a trained run directory or model.zip (repeatable)")
-    parser.add_argument("--robots", type=positive_int, default=40, help="default 40")
+    parser.add_argument("--robots", type=positive_int, default=None, help="default 40")
     parser.add_argument("--field", choices=FIELD_NAMES, default="radial", help="default radial")
-    parser.add_argument("--episodes", type=positive_int, default=8, help="default 8")
-    parser.add_argument("--max-cycles", type=positive_int, default=1000,
-                        help="control steps (1 s each) per episode (default 1000)")
+    parser.add_argument("--episodes", type=positive_int, default=None,
+                        help="default 8; with --suite: episodes per field (default: the "
+                        "suite's, 3)")
+    parser.add_argument("--max-cycles", type=positive_int, default=None,
+                        help="control steps (1 s each) per episode (default 1000; with "
+                        "--suite the suite's, 1000)")
     parser.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
     parser.add_argument("--t-sw", type=positive_int, default=80,
                         help="exploration samples of the individual control (default 80)")
@@ -187,12 +194,28 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
     parser.add_argument("--out", type=Path, default=Path("out/compare"),
                         help="output folder (default out/compare)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--suite", action="append", default=None, metavar="NAME",
+                        help="score every policy on a named evaluation suite instead of "
+                        "--field: paper, train or test (fixed fields, fixed seeds, the same "
+                        "episodes for every policy; repeat or 'paper,test' for several); "
+                        "prints per suite one table per metric (final-step spatial and "
+                        "information E_A / Var_ROI, robots in the giant component and in the "
+                        "ROI; rows: fields and mean, columns: policies) and writes "
+                        "DIR/suite_NAME.json and DIR/suite_NAME.png")
+    parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
+                        help="with --suite: parallel worker processes (default: all local "
+                        "cores; 1 runs in this process)")
     return parser
 
 
 def run_compare(args: argparse.Namespace) -> int:
     from kilo_env.training import compare
 
+    if getattr(args, "suite", None):
+        return run_suite_compare(args)
+    args.episodes = 8 if args.episodes is None else args.episodes
+    args.max_cycles = 1000 if args.max_cycles is None else args.max_cycles
+    args.robots = 40 if args.robots is None else args.robots
     env_kwargs = {"n_robots": args.robots, "field": args.field, "max_cycles": args.max_cycles}
     try:
         entries = compare.default_entries(args.t_sw, args.ppo)
@@ -209,6 +232,29 @@ def run_compare(args: argparse.Namespace) -> int:
     print(compare.format_table(summaries))
     print(f"wrote {args.out / 'compare.md'}, {args.out / 'compare.json'}, "
           f"{args.out / 'error_curves.png'}")
+    return 0
+
+
+def run_suite_compare(args: argparse.Namespace) -> int:
+    """``kilo-env compare --suite NAME``: every policy on the same suite episodes."""
+    from kilo_env.baselines.experiments.suites import format_suite_tables
+    from kilo_env.training import compare
+
+    try:
+        t0 = time.perf_counter()
+        results = compare.run_suite_compare(
+            args.suite, args.t_sw, args.ppo, args.out, seed=args.seed, episodes=args.episodes,
+            max_cycles=args.max_cycles, robots=args.robots, workers=args.workers,
+            progress=not args.no_progress)
+    except ValueError as err:
+        print(f"kilo-env compare: error: {err}", file=sys.stderr)
+        return 2
+    print(f"{len(next(iter(results.values())))} policies on suite(s) {', '.join(results)} in "
+          f"{time.perf_counter() - t0:.0f} s")
+    for name, by_policy in results.items():
+        print()
+        print(format_suite_tables(by_policy))
+        print(f"wrote {args.out / f'suite_{name}.json'}, {args.out / f'suite_{name}.png'}")
     return 0
 
 

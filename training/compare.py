@@ -9,6 +9,11 @@ output (all written atomically):
 - ``DIR/compare.json`` -- the same numbers with min/max, the env keywords and the seed;
 - ``DIR/error_curves.png`` -- mean error curves over time (needs matplotlib);
 - ``DIR/<policy>/summary.json`` and ``timeseries.csv`` -- the harness's own files.
+
+With named evaluation suites (:func:`run_suite_compare`, ``kilo-env compare --suite NAME``)
+every policy plays the suite's fixed episodes
+(:mod:`kilo_env.baselines.experiments.suites`), all in one pool of workers, and the output is
+``DIR/suite_NAME.json`` and ``DIR/suite_NAME.png`` per suite.
 """
 
 from __future__ import annotations
@@ -23,6 +28,14 @@ from typing import Any
 
 import numpy as np
 from kilo_env.baselines.experiments.harness import Evaluation, evaluate, write_results
+from kilo_env.baselines.experiments.suites import (
+    PolicySpec,
+    SuiteResult,
+    parse_suite_names,
+    run_suites,
+    suite,
+    write_suite_outputs,
+)
 
 from kilo_env.atomic import atomic_path, atomic_write
 
@@ -170,3 +183,32 @@ def plot_error_curves(results: dict[str, Evaluation], path: Path) -> Path | None
 
 def _slug(name: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.=-]+", "_", name).strip("_")
+
+
+def suite_policies(t_sw: int = 80, ppo: Sequence[str] = ()) -> list[PolicySpec]:
+    """paper, individual(t_sw), diffusion, random, then one spec per PPO model path (the
+    same line-up as :func:`default_entries`, as specs that run on workers)."""
+    specs = [PolicySpec("paper", "paper"),
+             PolicySpec(f"individual(t_sw={t_sw})", "individual", {"t_sw": int(t_sw)}),
+             PolicySpec("diffusion", "diffusion"), PolicySpec("random", "random")]
+    for path in ppo:
+        specs.append(PolicySpec(f"ppo({Path(path).name or path})", f"ppo:{path}"))
+    return specs
+
+
+def run_suite_compare(suites: Sequence[str], t_sw: int = 80, ppo: Sequence[str] = (),
+                      out_dir: str | os.PathLike = "out/compare", seed: int = 0,
+                      episodes: int | None = None, max_cycles: int | None = None,
+                      robots: int | None = None, workers: int | None = None,
+                      progress: bool = True) -> dict[str, dict[str, SuiteResult]]:
+    """Every policy of :func:`suite_policies` on the named suites (``["paper,test"]`` works),
+    the same episodes for each; writes ``out_dir/suite_NAME.{json,png}`` per suite.
+    ``episodes`` / ``max_cycles`` / ``robots`` override the suites' own."""
+    names = parse_suite_names(suites)
+    chosen = [suite(n).with_overrides(episodes=episodes, max_cycles=max_cycles, robots=robots)
+              for n in names]
+    results = run_suites(suite_policies(t_sw, ppo), chosen, seed=seed, workers=workers,
+                         progress=progress)
+    for by_policy in results.values():
+        write_suite_outputs(by_policy, out_dir)
+    return results

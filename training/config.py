@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from kilo_env.checks import int_at_least, number_at_least
 from kilo_env.config import REWARD_TERMS, env_config_from_kwargs
 
 CLOCK_MODES = ("mask", "absolute", "episode")
@@ -97,16 +98,12 @@ class TrainConfig:
         if self.clock not in CLOCK_MODES:
             raise ValueError(f"clock must be one of {CLOCK_MODES}, got {self.clock!r}")
         for name in ("n_slots", "total_steps", "checkpoint_every", "torch_threads"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+            int_at_least(name, getattr(self, name), 1)
         for term, w in self.shared_reward_weights.items():
             if term not in REWARD_TERMS:
                 raise ValueError(f"shared_reward_weights: unknown term {term!r}; allowed: "
                                  f"{REWARD_TERMS}")
-            if not isinstance(w, int | float) or isinstance(w, bool) or w < 0:
-                raise ValueError(f"shared_reward_weights[{term!r}] must be a number >= 0, "
-                                 f"got {w!r}")
+            number_at_least(f"shared_reward_weights[{term!r}]", w, 0)
         for key in ("n_robots", "max_cycles"):
             if key in self.env:
                 raise ValueError(f"set {key} per curriculum stage, not in env")
@@ -188,8 +185,3 @@ def save_for_run(config: TrainConfig, run_dir: Path, resume: bool,
             raise ValueError(f"resume: {differ} differ from {path}; resume "
                              "with the saved config (only total_steps may change)")
     config.save(path)
-
-
-def default_recipe() -> TrainConfig:
-    """The default recipe (docs/TRAINING.md): radial field, 40 robots, local reward."""
-    return TrainConfig()

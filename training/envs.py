@@ -7,7 +7,6 @@ import numpy as np
 from kilo_env.training.config import TrainConfig
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
 
-from kilo_env.observation import ObservationLayout
 from kilo_env.vec_env import KiloVecEnv
 
 CLOCK_SLOT = 3
@@ -55,6 +54,10 @@ class PolicyView(VecEnvWrapper):
         obs, rewards, dones, infos = self.venv.step_wait()
         for i in np.flatnonzero(dones):
             infos[i]["terminal_observation"] = self._view(infos[i]["terminal_observation"])
+        return self._view(obs), self.scale_rewards(rewards), dones, infos
+
+    def scale_rewards(self, rewards: np.ndarray) -> np.ndarray:
+        """The base env's last rewards ``(num_envs,)`` as the policy is trained on them."""
         rewards = rewards * self.reward_scale
         if self.shared_weights:
             shares = self.base.last_shares
@@ -62,7 +65,7 @@ class PolicyView(VecEnvWrapper):
                         for t, w in self.shared_weights.items())
             n = self.base.n_robots
             rewards = rewards - np.repeat(extra, n, axis=1).reshape(-1).astype(np.float32)
-        return self._view(obs), rewards, dones, infos
+        return rewards
 
 
 def make_stage_env(config: TrainConfig, stage: int, seed: int | None,
@@ -85,10 +88,3 @@ def make_stage_env(config: TrainConfig, stage: int, seed: int | None,
     wrapped.seed(seed)
     return wrapped
 
-
-def layout_of(config: TrainConfig) -> ObservationLayout:
-    """The observation layout of the run (the same in every stage)."""
-    from kilo_env.config import env_config_from_kwargs
-
-    cfg = env_config_from_kwargs(**config.stage_env_kwargs(0))
-    return ObservationLayout(cfg.swarm.n_signals, cfg.max_neighbours)

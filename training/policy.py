@@ -29,6 +29,7 @@ from kilo_env.training.checkpoint import (
 from kilo_env.training.config import TrainConfig
 from kilo_env.training.envs import transform_observations
 
+from kilo_env.checks import int_at_least
 from kilo_env.observation import ObservationLayout
 
 __all__ = ["PPOPolicy", "resolve_run_files"]
@@ -53,9 +54,7 @@ def resolve_run_files(path: str | os.PathLike) -> tuple[Path, Path | None, Path 
 
 def check_n_agents(n_agents: Any) -> int:
     """``n_agents`` as an int, or ValueError."""
-    if isinstance(n_agents, bool) or not isinstance(n_agents, int | np.integer) or n_agents < 0:
-        raise ValueError(f"n_agents must be an integer >= 0, got {n_agents!r}")
-    return int(n_agents)
+    return int_at_least("n_agents", n_agents, 0)
 
 
 class SavedPolicy:

@@ -31,6 +31,7 @@ from kilo_env.baselines.experiments import studies as ex
 from kilo_env.baselines.experiments.sweep import add_sweep_arguments, default_workers, sweep_options
 
 from kilo_env.atomic import atomic_write
+from kilo_env.checks import is_int
 from kilo_env.fields import ROI_HALF_WIDTH_M, make_field
 
 __all__ = ["FIGURES", "FigureConfig", "add_arguments", "main", "parse_figures", "run",
@@ -158,7 +159,7 @@ def _check_args(args: argparse.Namespace) -> tuple[FigureConfig, tuple[int, ...]
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} exists and is not a folder")
     seed = getattr(args, "seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+    if not is_int(seed):
         raise ValueError(f"--seed must be an integer, got {seed!r}")
     return config, figures, out, int(seed)
 
@@ -243,7 +244,7 @@ def _planned_tasks(runner: ex.ExperimentRunner, c: FigureConfig,
                    figures: Sequence[int]) -> list[Any]:
     """Every distinct task of the selected figures, the costliest first (so that the pool's
     last tasks are short ones; the order never changes a result)."""
-    specs: list[ex.EpisodeSpec] = []
+    specs: list[ex.EpisodeTask] = []
     if 3 in figures:
         specs += [s for _, s in ex.fig3_plan(runner, c.fig3_sizes, c.fig3_runs, c.fig3_steps)]
     if 5 in figures:
@@ -268,16 +269,16 @@ def _cost(task: Any) -> float:
     cost about a tenth of an episode's robot-step)."""
     if isinstance(task, ex.ConsensusChunk):
         return 0.1 * task.n_robots * (task.hi - task.lo) * task.max_steps
-    return float(task.n_robots * task.steps)
+    return float(task.env_kwargs["n_robots"] * task.env_kwargs["max_cycles"])
 
 
 def _backend() -> str:
     """The simulation backend in use (``numpy`` unless a faster one is available)."""
     try:
-        from kilo_env import _fast
+        from kilo_env import backend as kb
     except ImportError:
         return "numpy"
-    get = getattr(_fast, "get_backend", None)
+    get = getattr(kb, "get_backend", None)
     return str(get()) if callable(get) else "numpy"
 
 

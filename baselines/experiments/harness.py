@@ -21,6 +21,7 @@ from kilo_env.baselines.policy import Policy, episode_seed, run_episode
 
 import kilo_env
 from kilo_env.atomic import atomic_write
+from kilo_env.checks import int_at_least
 
 
 @dataclass
@@ -89,10 +90,8 @@ def evaluate(
     (``workers=None``: all local cores). ``cache_dir``: finished episodes are kept there and
     not run again (resume).
     """
-    if not isinstance(episodes, int) or episodes < 1:
-        raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
-    if not isinstance(record_every, int) or record_every < 1:
-        raise ValueError(f"record_every must be an integer >= 1, got {record_every!r}")
+    episodes = int_at_least("episodes", episodes, 1)
+    record_every = int_at_least("record_every", record_every, 1)
     env_kwargs = dict(env_kwargs or {})
     if isinstance(policy, str):
         return _evaluate_spec(policy, policy_name or policy, env_kwargs, episodes, seed,
@@ -134,14 +133,14 @@ def _evaluate_spec(policy: str, name: str, env_kwargs: dict[str, Any], episodes:
                    seed: int, record_every: int, progress: bool, policy_kwargs: dict[str, Any],
                    workers: int | None, backend: str, address: str | None,
                    cache_dir: str | os.PathLike | None) -> Evaluation:
-    from kilo_env.baselines import make_policy
+    from kilo_env.baselines import make_policy, policy_kinds
     from kilo_env.baselines.experiments.sweep import EpisodeTask, policy_fingerprint, run_tasks
 
     # bad env keywords, policy names or keywords fail here, not in a worker
     env = kilo_env.parallel_env(**env_kwargs)
     if ":" in policy:
         kind, path = policy.split(":", 1)
-        if kind not in ("ppo", "rllib"):
+        if kind not in policy_kinds():
             raise ValueError(f"unknown policy {policy!r}")
         if not path or not Path(path).exists():
             raise ValueError(f"policy {policy!r}: {path!r} does not exist")
@@ -156,9 +155,9 @@ def _evaluate_spec(policy: str, name: str, env_kwargs: dict[str, Any], episodes:
                          cache_dir=cache_dir, on_done=lambda task, out: bar.update(1))
     bar.close()
     result = Evaluation(name, _jsonable(env_kwargs), episodes, seed)
-    for outcome in outcomes:
+    for task, outcome in zip(tasks, outcomes, strict=True):
         result.finals.append(outcome.final)
-        result.timeseries.extend(outcome.rows)
+        result.timeseries.extend({"episode": task.index, **row} for row in outcome.rows)
     return result
 
 

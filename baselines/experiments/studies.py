@@ -1,11 +1,12 @@
-"""The experiments behind the paper's Figures 3-7 (SPEC section 5), as data: no plotting here.
+"""The experiments behind the paper's Figures 3-7 (docs/RESULTS.md), as data: no plotting.
 
 Each ``figN_*`` function takes an :class:`ExperimentRunner` (which seeds, caches and counts
 episodes) and its figure's settings, and returns plain rows (lists of dicts) ready for CSV.
 
 Seeding: episode ``k`` of condition ``c`` of figure ``f`` is seeded with
-``kilo_env.baselines.policy.episode_seed(seed, f * 1_000_000 + c * 1_000 + k)`` (env and policy), so
-a result depends only on ``(seed, f, c, k)``, never on which figures or episodes run with it.
+``kilo_env.baselines.policy.episode_seed(seed, f * 1_000_000 + c * 1_000 + k)`` (env and
+policy; the episode is a :class:`~.sweep.EpisodeTask` with that index), so a result depends
+only on ``(seed, f, c, k)``, never on which figures or episodes run with it.
 The collective runs of Fig. 6 use Fig. 5's condition, so they are the same episodes (and are
 simulated once when both figures run).
 
@@ -21,23 +22,27 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from kilo_env.baselines.control import DiffusionController, IndividualController
-from kilo_env.baselines.paper import PaperController, Phase
-from kilo_env.baselines.policy import episode_seed, run_episode
+from kilo_env.baselines.experiments.sweep import (
+    RADIAL_BINS,
+    EpisodeResult,
+    EpisodeTask,
+    run_task,
+    run_tasks,
+)
+from kilo_env.baselines.policy import episode_seed
 
-import kilo_env
 from kilo_env.actions import Motion, Update
+from kilo_env.checks import is_int
 from kilo_env.config import SwarmConfig
 from kilo_env.core import SwarmSim
 from kilo_env.fields import ROI_HALF_WIDTH_M, make_field
 from kilo_env.metrics import (
     connected_component_labels,
     estimation_errors,
-    radial_distribution,
     time_to_threshold,
 )
 
@@ -45,7 +50,7 @@ __all__ = [
     "CONSENSUS_DELTA",
     "ConsensusChunk",
     "EpisodeResult",
-    "EpisodeSpec",
+    "EpisodeTask",
     "ExperimentRunner",
     "RADIAL_BINS",
     "consensus_on_static_graphs",
@@ -67,8 +72,6 @@ __all__ = [
 
 CONSENSUS_DELTA = 1e-4
 """The paper's steady-state threshold on the normalised precision error (Fig. 4c)."""
-RADIAL_BINS = np.linspace(0.0, 0.7, 29)
-"""Fig. 5a radius bins [m] (``metrics.radial_distribution``'s default, 2.5 cm wide)."""
 ROBOTS_PER_BATCH = 25_000
 """Fig. 4: most robots simulated at once (Monte Carlo runs are split into chunks)."""
 
@@ -87,82 +90,15 @@ def _index(figure: int, condition: int, run: int) -> int:
 # --------------------------------------------------------------------------- episodes
 
 
-@dataclass(frozen=True)
-class EpisodeSpec:
-    """One seeded episode of a scripted controller in the PettingZoo env."""
-
-    policy: str
-    """``"paper"``, ``"individual"`` or ``"diffusion"``."""
-    n_robots: int
-    field: str
-    steps: int
-    seed: int
-    """The episode's own seed (from :func:`kilo_env.baselines.policy.episode_seed`)."""
-    t_sw: int = 0
-    """Exploration samples of the individual control."""
-    paper: tuple[tuple[str, Any], ...] = ()
-    """PaperParams overrides, as sorted ``(name, value)`` pairs."""
-    record_every: int = 5
-    """Keep the metrics of every this many steps (and of the last step)."""
-    radial: bool = False
-    """Also record the radial distribution of the positions (Fig. 5a)."""
-
-
-@dataclass
-class EpisodeResult:
-    spec: EpisodeSpec
-    rows: list[dict[str, Any]]
-    """Metrics (``env.metrics()``, plus phase counts for the paper's controller) of every
-    recorded step."""
-    final: dict[str, Any]
-    positions: np.ndarray
-    """Final true positions ``(N, 2)`` [m]."""
-    estimates: np.ndarray
-    """Final estimates ``(N,)``."""
-    radial: list[np.ndarray] = field(default_factory=list)
-    """Radial histogram counts at every recorded step (if ``spec.radial``)."""
-
-
-def _make_policy(spec: EpisodeSpec, env: Any):
-    if spec.policy == "paper":
-        return PaperController.for_env(env, **dict(spec.paper))
-    if spec.policy == "individual":
-        return IndividualController(t_sw=spec.t_sw, layout=env.layout)
-    if spec.policy == "diffusion":
-        return DiffusionController(env.layout)
-    raise ValueError(f"unknown policy {spec.policy!r}")
-
-
-def simulate(spec: EpisodeSpec) -> EpisodeResult:
-    """Play one episode and record its metrics."""
-    env = kilo_env.parallel_env(n_robots=spec.n_robots, field=spec.field,
-                                max_cycles=spec.steps)
-    policy = _make_policy(spec, env)
-    rows: list[dict[str, Any]] = []
-    radial: list[np.ndarray] = []
-
-    def record(env_: Any, t: int) -> None:
-        if t % spec.record_every and t != spec.steps:
-            return
-        row = env_.metrics()
-        if spec.policy == "paper":
-            counts = np.bincount(policy.phase, minlength=len(Phase))
-            for ph in Phase:
-                row[f"n_{ph.name.lower()}"] = int(counts[ph])
-        rows.append(row)
-        if spec.radial:
-            radial.append(radial_distribution(env_.positions, bins=RADIAL_BINS)[0])
-
-    final = run_episode(env, policy, seed=spec.seed, on_step=record)
-    result = EpisodeResult(spec, rows, final, env.positions, env.estimates, radial)
-    env.close()
-    return result
+def simulate(task: EpisodeTask) -> EpisodeResult:
+    """Play one episode of a study and record its metrics (:func:`~.sweep.run_task`)."""
+    return run_task(task)
 
 
 class ExperimentRunner:
     """Seeds, caches and counts episodes; ``on_episode(n)`` is told after every ``n`` done.
 
-    :meth:`run` plays many tasks (:class:`EpisodeSpec` episodes and Fig. 4's
+    :meth:`run` plays many tasks (:class:`~.sweep.EpisodeTask` episodes and Fig. 4's
     :class:`ConsensusChunk` s) at once on ``workers`` (:func:`~.sweep.run_tasks`:
     local processes or Ray at ``address``; finished tasks kept in ``cache_dir`` for resume);
     the ``fig*`` functions then find their results here. Results do not depend on the
@@ -172,7 +108,7 @@ class ExperimentRunner:
     def __init__(self, seed: int = 0, on_episode: Callable[[int], None] | None = None,
                  workers: int | None = 1, backend: str = "process",
                  address: str | None = None, cache_dir: Any = None):
-        if isinstance(seed, bool) or not isinstance(seed, int | np.integer):
+        if not is_int(seed):
             raise ValueError(f"seed must be an integer, got {seed!r}")
         self.seed = int(seed)
         self.on_episode = on_episode
@@ -182,10 +118,20 @@ class ExperimentRunner:
         self.cache_dir = cache_dir
         self._cache: dict[Any, Any] = {}
 
-    def spec(self, figure: int, condition: int, run: int, **kwargs: Any) -> EpisodeSpec:
-        paper = kwargs.pop("paper", {})
-        return EpisodeSpec(seed=episode_seed(self.seed, _index(figure, condition, run)),
-                           paper=tuple(sorted(paper.items())), **kwargs)
+    def spec(self, figure: int, condition: int, run: int, *, policy: str, n_robots: int,
+             field: str, steps: int, record_every: int, t_sw: int | None = None,
+             paper: dict[str, Any] | None = None, radial: bool = False) -> EpisodeTask:
+        """Run ``run`` of condition ``condition`` of figure ``figure``: ``policy``
+        (``"paper"`` with PaperParams overrides ``paper``, ``"individual"`` with ``t_sw``
+        exploration samples, ``"diffusion"``) for ``steps`` steps of ``n_robots`` robots on
+        ``field``, recorded every ``record_every`` steps (and the radial distribution if
+        ``radial``)."""
+        policy_kwargs = dict(sorted((paper or {}).items()))
+        if t_sw is not None:
+            policy_kwargs["t_sw"] = t_sw
+        return EpisodeTask(policy, {"n_robots": n_robots, "field": field, "max_cycles": steps},
+                           self.seed, _index(figure, condition, run), policy_kwargs,
+                           record_every, phases=policy == "paper", radial=radial)
 
     def run(self, tasks: Iterable[Any]) -> list[Any]:
         """The results of ``tasks`` (episode specs and consensus chunks), running the ones
@@ -193,8 +139,6 @@ class ExperimentRunner:
         tasks = list(tasks)
         todo = list(dict.fromkeys(t for t in tasks if t not in self._cache))
         if todo:
-            from kilo_env.baselines.experiments.sweep import run_tasks
-
             def done(task: Any, result: Any) -> None:
                 self._cache[task] = result
                 self.done(task_weight(task))
@@ -203,7 +147,7 @@ class ExperimentRunner:
                       cache_dir=self.cache_dir, on_done=done, fn=run_study_task)
         return [self._cache[t] for t in tasks]
 
-    def episode(self, spec: EpisodeSpec) -> EpisodeResult:
+    def episode(self, spec: EpisodeTask) -> EpisodeResult:
         return self.run([spec])[0]
 
     def done(self, n: int) -> None:
@@ -218,7 +162,7 @@ def task_weight(task: Any) -> int:
 
 def run_study_task(task: Any) -> Any:
     """Run one task of a figure study (in whatever process this runs)."""
-    if isinstance(task, EpisodeSpec):
+    if isinstance(task, EpisodeTask):
         return simulate(task)
     if isinstance(task, ConsensusChunk):
         return task.run()
@@ -241,7 +185,7 @@ FIG3_KEYS = ("time_s", "coverage_area_m2", "mean_degree", "giant_component", "n_
 
 
 def fig3_plan(runner: ExperimentRunner, sizes: Sequence[int], runs: int, steps: int,
-              record_every: int = 2) -> list[tuple[dict[str, Any], EpisodeSpec]]:
+              record_every: int = 2) -> list[tuple[dict[str, Any], EpisodeTask]]:
     """(labels, spec) of every Fig. 3 episode: the paper's dispersion (nearest-neighbour rule)
     for every size, diffusion for the largest size, and the firmware's last-message rule for
     the largest size."""
@@ -510,7 +454,7 @@ def _merge_chunks(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 
 
 def fig5_plan(runner: ExperimentRunner, runs: int, steps: int, n_robots: int = 40,
-              record_every: int = 5) -> list[tuple[dict[str, Any], EpisodeSpec]]:
+              record_every: int = 5) -> list[tuple[dict[str, Any], EpisodeTask]]:
     return [({"controller": "collective", "t_sw": 0, "run": k},
              runner.spec(5, _COLLECTIVE_RADIAL, k, policy="paper", n_robots=n_robots,
                          field="radial", steps=steps, record_every=record_every,
@@ -541,7 +485,7 @@ def radial_column(b: int) -> str:
 
 def fig6_plan(runner: ExperimentRunner, t_sws: Sequence[int], runs: int, steps: int,
               collective_runs: int, n_robots: int = 40, record_every: int = 5
-              ) -> list[tuple[dict[str, Any], EpisodeSpec]]:
+              ) -> list[tuple[dict[str, Any], EpisodeTask]]:
     plan = [({"controller": "individual", "t_sw": t, "run": k},
              runner.spec(6, t, k, policy="individual", n_robots=n_robots, field="radial",
                          steps=steps, t_sw=t, record_every=record_every))
@@ -570,7 +514,7 @@ def fig6_control(runner: ExperimentRunner, t_sws: Sequence[int] = (20, 80, 170),
 
 
 def fig7_plan(runner: ExperimentRunner, runs: int, steps: int, n_robots: int = 40,
-              record_every: int = 5) -> list[tuple[dict[str, Any], EpisodeSpec]]:
+              record_every: int = 5) -> list[tuple[dict[str, Any], EpisodeTask]]:
     return [({"run": k}, runner.spec(7, _RAMP, k, policy="paper", n_robots=n_robots,
                                      field="ramp", steps=steps, record_every=record_every))
             for k in range(runs)]
@@ -602,7 +546,3 @@ def ramp_split(positions: np.ndarray, min_offset_m: float = 0.05) -> dict[str, f
     return {"off_diagonal": float(np.mean(np.abs(off) > min_offset_m)),
             "side_x_gt_y": float(np.mean(off > 0)), "side_x_lt_y": float(np.mean(off < 0))}
 
-
-def count_episodes(plans: Iterable[list[tuple[dict[str, Any], EpisodeSpec]]]) -> int:
-    """Distinct episodes in some plans (shared episodes count once)."""
-    return len({spec for plan in plans for _, spec in plan})

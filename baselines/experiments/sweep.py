@@ -1,11 +1,12 @@
 """Run many seeded tasks (episodes, Monte Carlo chunks) on a pool of workers: in this process,
 local processes, or a Ray cluster.
 
-Every episode is an :class:`EpisodeTask` (policy spec, env keywords, run seed, episode index)
-and is seeded from ``(seed, index)`` alone, so its result is the same bit for bit whatever
-the backend, the worker count or the order in which episodes finish. :func:`run_tasks` also
-runs other frozen-dataclass tasks through any picklable module-level function (the figures'
-episodes and Fig. 4's chunks of swarms, :mod:`kilo_env.baselines.experiments.studies`).
+Every episode -- of the evaluation harness, of the figure studies and of the figures -- is an
+:class:`EpisodeTask` (policy spec, env keywords, run seed, episode index) played by
+:func:`run_task`, and is seeded from ``(seed, index)`` alone, so its result is the same bit for
+bit whatever the backend, the worker count or the order in which episodes finish.
+:func:`run_tasks` also runs other frozen-dataclass tasks through any picklable module-level
+function (Fig. 4's chunks of swarms, :mod:`kilo_env.baselines.experiments.studies`).
 
 Resume: with ``cache_dir`` every finished task is written there atomically as one JSON file
 (named by a hash of the task and of the function that runs it), and a sweep restarted after
@@ -33,12 +34,15 @@ from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
-from kilo_env.checks import positive_int
+import numpy as np
+
+from kilo_env.checks import int_at_least, positive_int
 
 __all__ = [
     "BACKENDS",
     "CACHE_DIR_NAME",
-    "EpisodeOutcome",
+    "RADIAL_BINS",
+    "EpisodeResult",
     "EpisodeTask",
     "SweepOptions",
     "add_sweep_arguments",
@@ -57,9 +61,19 @@ CACHE_DIR_NAME = ".episodes"
 """Default cache folder inside a command's ``--out`` folder."""
 
 
+RADIAL_BINS = np.linspace(0.0, 0.7, 29)
+"""Radius bins [m] of :attr:`EpisodeTask.radial` (``metrics.radial_distribution``'s default,
+2.5 cm wide; the paper's Fig. 5a)."""
+
+
 @dataclass(frozen=True)
 class EpisodeTask:
-    """One seeded episode of a named policy on an env configuration (all JSON-able)."""
+    """One seeded episode of a named policy on an env configuration (all JSON-able): the one
+    episode task of the harness, the figure studies and the figures.
+
+    The env is ``kilo_env.parallel_env(**env_kwargs)``, the policy
+    ``make_policy(policy, env=env, **policy_kwargs)`` (:func:`kilo_env.baselines.make_policy`),
+    and env and policy are seeded with ``episode_seed(seed, index)``."""
 
     policy: str
     """A :func:`kilo_env.baselines.make_policy` name: ``paper``, ..., ``ppo:PATH``."""
@@ -69,9 +83,18 @@ class EpisodeTask:
     index: int
     policy_kwargs: dict[str, Any] = field(default_factory=dict)
     record_every: int = 1
+    """Keep the metrics of every this many steps (and of the last step)."""
     policy_fingerprint: str = ""
     """Sizes and times of a trained model's files (:func:`policy_fingerprint`), so that a
     cached episode of an older model is never reused."""
+    phases: bool = False
+    """Add the paper's controller's phase counts (``n_dispersing``, ...) to every row."""
+    radial: bool = False
+    """Also record the radial distribution of the positions (:data:`RADIAL_BINS`) at every
+    recorded step."""
+
+    def __hash__(self) -> int:  # the dict fields are compared by value
+        return hash(json.dumps(encode(self), sort_keys=True))
 
     def key(self) -> str:
         """A stable name for the task's cached result."""
@@ -79,18 +102,28 @@ class EpisodeTask:
 
 
 @dataclass
-class EpisodeOutcome:
-    """The final metrics and the recorded metrics rows of one episode."""
+class EpisodeResult:
+    """What one episode recorded."""
 
     final: dict[str, float]
+    """``env.metrics()`` of the final state."""
     rows: list[dict[str, float]]
+    """The metrics of every recorded step (plus phase counts if :attr:`EpisodeTask.phases`)."""
+    positions: np.ndarray | None = None
+    """Final true positions ``(N, 2)`` [m]."""
+    estimates: np.ndarray | None = None
+    """Final estimates ``(N,)``."""
+    radial: list[np.ndarray] = field(default_factory=list)
+    """Radial histogram counts at every recorded step (if :attr:`EpisodeTask.radial`)."""
 
 
 _POLICY_CACHE: dict[str, Any] = {}
 """Trained models loaded in this process (keyed by spec + fingerprint; at most 2 kept)."""
 
 
-def _policy_for(task: EpisodeTask, env: Any) -> Any:
+def _cached_policy(task: EpisodeTask, env: Any) -> Any:
+    """``make_policy(task.policy, env=env, **task.policy_kwargs)``; a trained model is loaded
+    once per process (:data:`_POLICY_CACHE`)."""
     from kilo_env.baselines import make_policy
 
     if ":" not in task.policy:  # scripted policies are cheap: a fresh one every episode
@@ -104,23 +137,35 @@ def _policy_for(task: EpisodeTask, env: Any) -> Any:
     return _POLICY_CACHE[key]
 
 
-def run_task(task: EpisodeTask) -> EpisodeOutcome:
+def run_task(task: EpisodeTask) -> EpisodeResult:
     """Play one episode (in whatever process this runs)."""
+    from kilo_env.baselines.paper import Phase
     from kilo_env.baselines.policy import episode_seed, run_episode
 
     import kilo_env
+    from kilo_env.metrics import radial_distribution
 
     env = kilo_env.parallel_env(**task.env_kwargs)
-    policy = _policy_for(task, env)
+    policy = _cached_policy(task, env)
     rows: list[dict[str, float]] = []
+    radial: list[np.ndarray] = []
 
     def record(env_: Any, t: int) -> None:
-        if t % task.record_every == 0 or not env_.agents:
-            rows.append({"episode": task.index, **env_.metrics()})
+        if t % task.record_every and env_.agents:
+            return
+        row = env_.metrics()
+        if task.phases:
+            counts = np.bincount(policy.phase, minlength=len(Phase))
+            for ph in Phase:
+                row[f"n_{ph.name.lower()}"] = int(counts[ph])
+        rows.append(row)
+        if task.radial:
+            radial.append(radial_distribution(env_.positions, bins=RADIAL_BINS)[0])
 
     final = run_episode(env, policy, seed=episode_seed(task.seed, task.index), on_step=record)
+    result = EpisodeResult(final, rows, env.positions, env.estimates, radial)
     env.close()
-    return EpisodeOutcome(final, rows)
+    return result
 
 
 def policy_fingerprint(spec: str) -> str:
@@ -179,9 +224,8 @@ def run_tasks(
     """
     if backend not in BACKENDS:
         raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if workers is not None:
+        workers = int_at_least("workers", workers, 1)
     if address is not None and backend != "ray":
         raise ValueError("address is only used with backend='ray'")
     cache = _Cache(cache_dir, fn)
@@ -217,16 +261,16 @@ def run_tasks(
 
 
 def _sim_backend() -> str:
-    from kilo_env import _fast
+    from kilo_env import backend as kb
 
-    return _fast.get_backend()
+    return kb.get_backend()
 
 
 def _call(fn: Callable[[Any], Any], task: Any, sim_backend: str) -> Any:
     """Run ``fn(task)`` in a worker with this process's simulation backend (numba/numpy)."""
-    from kilo_env import _fast
+    from kilo_env import backend as kb
 
-    with _fast.use_backend(sim_backend):
+    with kb.use_backend(sim_backend):
         return fn(task)
 
 
@@ -341,8 +385,6 @@ def clear_cache(root: str | os.PathLike) -> int:
 def encode(value: Any) -> Any:
     """``value`` as JSON-able data that :func:`decode` turns back into an equal value
     (dicts with string keys, lists, tuples, numpy arrays and scalars, dataclasses)."""
-    import numpy as np
-
     if value is None or isinstance(value, bool | str):
         return value
     if isinstance(value, np.generic):
@@ -376,8 +418,6 @@ def encode(value: Any) -> Any:
 
 def decode(data: Any) -> Any:
     """The inverse of :func:`encode`."""
-    import numpy as np
-
     if isinstance(data, list):
         return [decode(v) for v in data]
     if not isinstance(data, dict):
@@ -463,9 +503,8 @@ def sweep_options(args: argparse.Namespace, out_dir: str | os.PathLike | None
     address = getattr(args, "address", None)
     if backend not in BACKENDS:
         raise ValueError(f"--backend must be one of {BACKENDS}, got {backend!r}")
-    if workers is not None and (isinstance(workers, bool) or not isinstance(workers, int)
-                                or workers < 1):
-        raise ValueError(f"--workers must be an integer >= 1, got {workers!r}")
+    if workers is not None:
+        workers = int_at_least("--workers", workers, 1)
     if address is not None and backend != "ray":
         raise ValueError("--address needs --backend ray")
     cache = getattr(args, "cache_dir", None)

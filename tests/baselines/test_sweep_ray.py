@@ -8,8 +8,8 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from kilo_env.baselines.experiments import sweep  # noqa: E402
 from kilo_env.baselines.experiments import studies as ex  # noqa: E402
+from kilo_env.baselines.experiments import sweep  # noqa: E402
 from kilo_env.baselines.experiments.harness import evaluate  # noqa: E402
 
 ENV = {"n_robots": 6, "max_cycles": 12}

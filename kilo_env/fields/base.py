@@ -1,5 +1,7 @@
 """Scalar light fields over the plane, each with its ground truth over the region of interest.
 
+(``kilo_env.fields.base``; everything here is importable from ``kilo_env.fields``.)
+
 A field maps points ``(..., 2)`` in metres (and a time in seconds) to light values ``(...)``
 in Kilobot sensor units (0..1023). Every field knows its ground-truth mean ``z_gt`` over the
 region of interest (ROI, the paper's 0.9 m x 0.9 m arena centred at the origin) and the

@@ -1,0 +1,163 @@
+"""The backend switch: which implementation (``numpy`` or ``numba``) runs, on how many threads.
+
+Owns: the backend choice (``KILO_ENV_BACKEND``: ``numpy``, ``numba`` or ``auto``, default
+``auto`` = numba if it imports; :func:`get_backend` / :func:`set_backend` / :func:`use_backend`),
+the thread count of the parallel kernels (``KILO_ENV_THREADS``, default 1, ``auto``: the CPUs;
+:func:`get_threads` / :func:`set_threads`), the ``njit`` / ``prange`` stand-ins used when numba
+is missing, and :func:`chunk_bounds` (how a batch of swarms is split over threads).
+
+Every stage module (:mod:`kilo_env.pairs`, :mod:`kilo_env.contacts`, :mod:`kilo_env.motion`,
+:mod:`kilo_env.estimates`, :mod:`kilo_env.messages`, :mod:`kilo_env.sensing`) holds its numpy
+reference and its numba kernel side by side; the kernels repeat the reference operation for
+operation, so both backends give the same trajectories (bit for bit where the compiled math
+library matches numpy's, as on the machines tested). Results never depend on the threads.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+
+import numpy as np
+
+BACKENDS = ("numpy", "numba")
+ENV_VAR = "KILO_ENV_BACKEND"
+THREADS_VAR = "KILO_ENV_THREADS"
+
+try:  # pragma: no cover - exercised by whichever environment runs the tests
+    import numba
+    from numba import njit, prange
+
+    HAVE_NUMBA = True
+    NUMBA_VERSION = numba.__version__
+except ImportError:  # pragma: no cover
+    HAVE_NUMBA = False
+    NUMBA_VERSION = None
+
+    def njit(*args, **kwargs):  # noqa: D103 - a stand-in so the module still imports
+        if args and callable(args[0]):
+            return args[0]
+        return lambda f: f
+
+    prange = range
+
+
+
+def _check(name: str) -> str:
+    if not isinstance(name, str) or name.strip().lower() not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {name!r}")
+    name = name.strip().lower()
+    if name == "numba" and not HAVE_NUMBA:
+        raise ImportError("the numba backend needs numba (pip install numba)")
+    return name
+
+
+def _backend_from_env() -> str:
+    raw = os.environ.get(ENV_VAR, "").strip().lower()
+    if raw in ("", "auto"):
+        return "numba" if HAVE_NUMBA else "numpy"
+    if raw not in BACKENDS:
+        raise ValueError(f"{ENV_VAR} must be one of numpy, numba, auto; got {raw!r}")
+    return _check(raw)
+
+
+_backend = _backend_from_env()
+
+
+def _cpu_count() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):  # pragma: no cover
+        return max(1, os.cpu_count() or 1)
+
+
+def _threads_from_env() -> int:
+    raw = os.environ.get(THREADS_VAR, "").strip().lower()
+    if raw == "":
+        return 1
+    if raw == "auto":
+        return _cpu_count() if HAVE_NUMBA else 1
+    try:
+        value = int(raw)
+    except ValueError:
+        raise ValueError(f"{THREADS_VAR} must be an integer >= 1, got {raw!r}") from None
+    if value < 1:
+        raise ValueError(f"{THREADS_VAR} must be an integer >= 1, got {raw!r}")
+    return value
+
+
+_threads = _threads_from_env()
+
+
+def get_threads() -> int:
+    """Threads the numba kernels split a batch of swarms over (default 1: serial)."""
+    return _threads
+
+
+def set_threads(k: int) -> None:
+    """Split batches of swarms over ``k`` threads in the numba kernels (1: serial).
+
+    Every swarm is computed exactly as in the serial kernel, so the results do not depend on
+    ``k``. A single swarm always runs serially. On a machine busy with other jobs a parallel
+    step waits for its slowest thread; ``set_threads(1)`` (or ``KILO_ENV_THREADS=1``) avoids
+    that."""
+    global _threads
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ValueError(f"threads must be an integer >= 1, got {k!r}")
+    _threads = k
+
+
+def get_backend() -> str:
+    """The current default backend, ``"numpy"`` or ``"numba"``."""
+    return _backend
+
+
+def set_backend(name: str) -> None:
+    """Make ``name`` (``"numpy"`` or ``"numba"``) the default backend."""
+    global _backend
+    _backend = _check(name)
+
+
+@contextmanager
+def use_backend(name: str):
+    """``with use_backend("numpy"): ...`` -- the default backend inside the block."""
+    global _backend
+    old, _backend = _backend, _check(name)
+    try:
+        yield
+    finally:
+        _backend = old
+
+
+def resolve(name: str | None) -> str:
+    """``name`` checked, or the default backend when None."""
+    return _backend if name is None else _check(name)
+
+
+@njit(cache=True)
+def chunk_bounds(b, chunks):
+    """Bounds ``(chunks + 1,)`` that split ``b`` swarms into ``chunks`` near-equal ranges."""
+    bounds = np.empty(chunks + 1, np.int64)
+    for c in range(chunks + 1):
+        bounds[c] = (b * c) // chunks
+    return bounds
+
+
+_pool: ThreadPoolExecutor | None = None
+_pool_size = 0
+
+
+def run_chunks(kernel, b: int, chunks: int, *args) -> list:
+    """``[kernel(lo, hi, *args) for each of `chunks` ranges of b swarms]``, run on threads.
+
+    ``kernel`` is compiled with ``nogil=True`` and writes only its own swarms' rows, so the
+    chunks run in parallel and the results equal one serial call's. Threads rather than
+    ``prange``: the kernels take named tuples, which numba's parallel loops do not."""
+    global _pool, _pool_size
+    if _pool is None or _pool_size < chunks:
+        _pool, _pool_size = ThreadPoolExecutor(chunks, thread_name_prefix="kilo_env"), chunks
+    bounds = chunk_bounds(b, chunks)
+    futures = [_pool.submit(kernel, int(bounds[c]), int(bounds[c + 1]), *args)
+               for c in range(chunks)]
+    return [f.result() for f in futures]

@@ -1,0 +1,35 @@
+"""Light sensing: each robot's noisy, clipped reading of the field at its position.
+
+Owns: :func:`field_at` (the one way a field is evaluated at robot positions and swarm
+times), the numpy reference :func:`read_light` and the numba kernel :func:`light_kernel`.
+The standard normal draws are made by the caller, in the order ``kilo_env.core`` defines.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from kilo_env.backend import njit
+from kilo_env.fields import LIGHT_MAX
+
+
+def field_at(field, pos: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """The noise-free ``field`` at ``pos`` ``(M, N, 2)`` of swarms at ``times`` ``(M,)``."""
+    if field.time_varying:
+        return np.stack([field(p, float(t)) for p, t in zip(pos, times, strict=True)])
+    return field(pos)
+
+
+def read_light(vals: np.ndarray, noise: np.ndarray, sigma: float) -> np.ndarray:
+    """Readings ``clip(vals + sigma * noise, 0, LIGHT_MAX)`` (numpy reference)."""
+    return np.clip(vals + sigma * noise, 0.0, LIGHT_MAX)
+
+
+@njit(cache=True)
+def light_kernel(vals, lnoise, sigma, light, light_prev, light_max):
+    """``light_prev = light; light = clip(vals + sigma * noise, 0, light_max)``, ``(B, N)``."""
+    for b in range(vals.shape[0]):
+        for k in range(vals.shape[1]):
+            light_prev[b, k] = light[b, k]
+            x = vals[b, k] + sigma * lnoise[b, k]
+            light[b, k] = min(max(x, 0.0), light_max)

@@ -1,0 +1,175 @@
+"""The fused numba driver of one control step: estimates, motion with contacts, new links.
+
+Owns: :class:`StepParams` (every scalar of the step kernels, built once from a
+:class:`~kilo_env.config.SwarmConfig` by :func:`step_params`), :class:`StepState` (the arrays
+a step reads and writes) and :func:`step_kernel` / :func:`step_parallel`, which run
+the stage kernels of :mod:`kilo_env.estimates`, :mod:`kilo_env.motion`,
+:mod:`kilo_env.contacts` and :mod:`kilo_env.pairs` swarm by swarm in one compiled call
+(numba inlines them). It holds no physics of its own; the numpy backend runs the same stages
+one after another in :class:`kilo_env.core.SwarmSim`.
+
+Only for speed: a swarm whose positions are those its current links were found at seeds its
+first contact candidate list from those links (a superset of the candidates) instead of
+searching again; the contact result never depends on the candidate list.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from kilo_env import contacts, estimates, motion
+from kilo_env.backend import njit, run_chunks
+from kilo_env.contacts import ContactParams, new_contact_state, resolve_one, seed_candidates
+from kilo_env.estimates import EstimateParams, update_swarm
+from kilo_env.motion import MotionParams, substep, swarm_velocities
+from kilo_env.pairs import BRUTE_MAX_N, link_mode, pairs_one, swarm_offsets
+
+
+class StepParams(NamedTuple):
+    """Every scalar of one control step, grouped by stage."""
+
+    estimate: EstimateParams
+    motion: MotionParams
+    contact: ContactParams
+    r_comm: float
+    link_mode: int  # kilo_env.pairs.MODE_*: link distances as the numpy search computes them
+    brute_max: int
+    seed_from_links: bool  # the links reach at least as far as the contact candidates
+
+
+class StepState(NamedTuple):
+    """The arrays of one step: read, written in place (pos, signal, last_action, links_pos)."""
+
+    actions: np.ndarray  # (B, N, 3) int64
+    estimate: np.ndarray
+    light: np.ndarray
+    heard_count: np.ndarray
+    heard_sum: np.ndarray
+    sample_count: np.ndarray
+    pos: np.ndarray
+    heading: np.ndarray
+    leg_gain: np.ndarray
+    unoise: np.ndarray  # (B, N, 2) per-leg motion noise U(-a, a)
+    signal: np.ndarray
+    last_action: np.ndarray
+    links_i: np.ndarray  # the current links (flat, sorted) ...
+    links_j: np.ndarray
+    links_pos: np.ndarray  # ... and the positions they were found at (B, N, 2)
+
+
+def step_params(cfg) -> StepParams:
+    """The :class:`StepParams` of a :class:`~kilo_env.config.SwarmConfig`."""
+    cp = contacts.params(cfg.radius_m, cfg.n_robots)
+    return StepParams(estimates.params(cfg), motion.params(cfg), cp, float(cfg.r_comm_m),
+                      int(link_mode(cfg.n_robots)), int(BRUTE_MAX_N),
+                      bool(cfg.r_comm_m >= cp.reach))
+
+
+@njit(cache=True)
+def _step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, stats, link_cap):
+    """Swarms ``lo .. hi - 1`` of :func:`step_kernel`; returns their links (flat indices, in
+    order) as ``(i, j, dist, count)`` buffers."""
+    pos = st.pos
+    n = pos.shape[1]
+    for s in range(lo, hi):
+        update_swarm(s, prm.estimate, st.actions, st.estimate, st.light, st.heard_count,
+                     st.heard_sum, st.sample_count, new_est, new_cnt)
+        for k in range(n):
+            st.signal[s, k] = st.actions[s, k, 2]
+            for q in range(3):
+                st.last_action[s, k, q] = st.actions[s, k, q]
+    v_lin = np.empty(n)
+    omega = np.empty(n)
+    arc = np.empty(n)
+    turning = np.empty(n, np.bool_)
+    th_prev = np.empty(n)
+    sin_prev = np.empty(n)
+    cos_prev = np.empty(n)
+    ints, floats = new_contact_state(n)
+    stamp = 0
+    cp = prm.contact
+    for s in range(lo, hi):
+        p = pos[s]
+        th = new_head[s]
+        ncand = 0
+        built = False
+        if prm.seed_from_links:
+            same = True
+            for k in range(n):
+                if not (p[k, 0] == st.links_pos[s, k, 0] and p[k, 1] == st.links_pos[s, k, 1]):
+                    same = False
+                    break
+            if same:
+                ncand, ints, floats = seed_candidates(p, st.links_i, st.links_j, offs[s],
+                                                      offs[s + 1], s * n, cp.reach, ints,
+                                                      floats)
+                built = True
+        swarm_velocities(s, prm.motion, st.actions, st.leg_gain, st.unoise, st.heading, th,
+                         v_lin, omega, arc, turning)
+        for step in range(prm.motion.substeps):
+            substep(step, prm.motion, p, th, v_lin, omega, arc, turning, th_prev, sin_prev,
+                    cos_prev)
+            ncand, built, stamp, ints, floats = resolve_one(p, cp, ncand, built, stamp, ints,
+                                                            floats, stats)
+    # ---- the new true links of these swarms
+    oi = np.empty(link_cap, np.int64)
+    oj = np.empty(link_cap, np.int64)
+    od = np.empty(link_cap, np.float64)
+    cell_of, order, start, tmp_j = ints[10], ints[11], ints[12], ints[13]
+    tmp_d, fs = floats[3], floats[4]
+    cnt = 0
+    for s in range(lo, hi):
+        oi, oj, od, cnt, start, tmp_j, tmp_d = pairs_one(
+            pos[s], prm.r_comm, prm.link_mode, prm.brute_max, s * n, oi, oj, od, cnt, cell_of,
+            order, start, tmp_j, tmp_d, fs
+        )
+        for k in range(n):
+            st.links_pos[s, k, 0] = pos[s, k, 0]
+            st.links_pos[s, k, 1] = pos[s, k, 1]
+    return oi, oj, od, cnt
+
+
+@njit(cache=True)
+def step_kernel(prm, st):
+    """Estimate update, motion with contacts after every substep, and the new true links.
+
+    Writes ``pos``, ``signal``, ``last_action`` and ``links_pos`` of ``st`` in place; returns
+    the new ``(estimate, sample_count, heading)``, the links ``(i, j, dist)`` and the contact
+    counters (:data:`kilo_env.contacts.CONTACT_STATS`). Swarm by swarm, in one thread."""
+    b = st.pos.shape[0]
+    n = st.pos.shape[1]
+    new_est = np.empty((b, n))
+    new_cnt = np.empty((b, n), np.int64)
+    new_head = np.empty((b, n))
+    stats = np.zeros(8, np.int64)
+    offs = swarm_offsets(st.links_i, b, n)
+    li, lj, ld, cnt = _step_chunk(0, b, prm, st, offs, new_est, new_cnt, new_head, stats,
+                                  max(64, 4 * b * n))
+    return new_est, new_cnt, new_head, li[:cnt].copy(), lj[:cnt].copy(), ld[:cnt].copy(), stats
+
+
+@njit(cache=True, nogil=True)
+def step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, link_cap):
+    """Swarms ``lo .. hi - 1`` of :func:`step_kernel`, without the GIL: their links
+    ``(i, j, dist)`` and contact counters."""
+    stats = np.zeros(8, np.int64)
+    oi, oj, od, cnt = _step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, stats,
+                                  link_cap)
+    return oi[:cnt], oj[:cnt], od[:cnt], stats
+
+
+def step_parallel(prm: StepParams, st: StepState, chunks: int):
+    """:func:`step_kernel` with the swarms split into ``chunks`` run on threads (the same
+    results: every swarm is computed exactly as in the serial kernel)."""
+    b, n = st.pos.shape[:2]
+    new_est = np.empty((b, n))
+    new_cnt = np.empty((b, n), np.int64)
+    new_head = np.empty((b, n))
+    offs = swarm_offsets(st.links_i, b, n)
+    parts = run_chunks(step_chunk, b, chunks, prm, st, offs, new_est, new_cnt, new_head,
+                       max(64, 4 * (b // chunks + 1) * n))
+    li, lj, ld = (np.concatenate([p[q] for p in parts]) for q in range(3))
+    stats = np.sum([p[3] for p in parts], axis=0)
+    return new_est, new_cnt, new_head, li, lj, ld, stats

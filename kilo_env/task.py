@@ -1,0 +1,181 @@
+"""The task, for all ``B`` swarms at once: observations, rewards, time limit, infos, metrics.
+
+A :class:`Task` (like a VMAS scenario) owns one batched :class:`~kilo_env.core.SwarmSim` and
+turns its state into what a learner sees, as arrays over swarms and robots:
+
+============== =============== ==============================================================
+observations   (B, N, D) f32   :func:`kilo_env.observation.build_observations`
+rewards        (B, N) f64      ``reward="shared"``: the swarm's reward for every robot;
+                               ``"local"``: each robot its own share (see ``kilo_env.reward``)
+swarm_reward   (B,) f64        ``-sum_k w_k term_k`` of each swarm (the shares' sum)
+terms          (B, T) f64      every unweighted reward term's swarm value this step
+truncated      (B,) bool       the swarm reached ``max_cycles`` control steps
+============== =============== ==============================================================
+
+The env faces only convert: :class:`kilo_env.env.raw_env` (PettingZoo ParallelEnv, one swarm,
+dicts keyed by agent) and :class:`kilo_env.vec_env.KiloVecEnv` (SB3 VecEnv, one slot per robot
+of every swarm, auto-reset of finished swarms).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from kilo_env.actions import N_MOTIONS, N_UPDATES
+from kilo_env.checks import is_int
+from kilo_env.config import REWARD_TERMS, EnvConfig
+from kilo_env.core import SwarmSim
+from kilo_env.fields import LIGHT_MAX
+from kilo_env.measure import swarm_metrics
+from kilo_env.observation import ObservationLayout, build_observations
+from kilo_env.reward import combine, reward_shares
+
+__all__ = ["StepResult", "Task"]
+
+
+@dataclass(frozen=True)
+class StepResult:
+    """What :meth:`Task.step` returns (shapes in the module docstring)."""
+
+    observations: np.ndarray
+    rewards: np.ndarray
+    swarm_reward: np.ndarray
+    terms: np.ndarray
+    truncated: np.ndarray
+    shares: dict[str, np.ndarray]
+    """Unweighted per-robot shares ``(B, N)`` of every reward term."""
+
+    def reward_terms(self, swarm: int) -> dict[str, float]:
+        """Every unweighted reward term's value for swarm ``swarm``, by name."""
+        return dict(zip(REWARD_TERMS, self.terms[swarm].tolist(), strict=True))
+
+
+class Task:
+    """Collective estimation for ``n_swarms`` swarms of ``config.swarm.n_robots`` robots.
+
+    ``config``: an :class:`~kilo_env.config.EnvConfig`; bad values raise ``ValueError``.
+    """
+
+    def __init__(self, config: EnvConfig, n_swarms: int = 1):
+        if not isinstance(config, EnvConfig):
+            raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
+        if isinstance(n_swarms, bool) or not is_int(n_swarms) or n_swarms < 1:
+            raise ValueError(f"n_swarms must be an integer >= 1, got {n_swarms!r}")
+        self.config = config
+        swarm = config.swarm
+        self.n_swarms = int(n_swarms)
+        self.n_robots = swarm.n_robots
+        self.max_cycles = config.max_cycles
+        self.sim = SwarmSim(swarm, n_swarms=self.n_swarms, max_neighbours=config.max_neighbours)
+        self.layout = ObservationLayout(swarm.n_signals, config.max_neighbours)
+        self.horizon_s = config.max_cycles * swarm.dt_s
+        """Episode length in robot time [s] (the observation clock's scale)."""
+        self.observation_space = self.layout.space()
+        self.action_space = spaces.MultiDiscrete([N_MOTIONS, N_UPDATES, swarm.n_signals])
+        self.weights = {t: w for t, w in config.reward_weights.items() if w != 0.0}
+        """The non-zero reward weights."""
+        self.term_sums = np.zeros((self.n_swarms, len(REWARD_TERMS)))
+        """Episode sums ``(B, T)`` of every unweighted reward term (``REWARD_TERMS`` order)."""
+        self.last_shares: dict[str, np.ndarray] = {}
+        """Unweighted per-robot shares ``(B, N)`` of every reward term at the last step."""
+        self._renderer = None
+
+    # ------------------------------------------------------------------ episode
+    def reset(self, seed: int | None = None, swarms: np.ndarray | None = None) -> np.ndarray:
+        """Start swarms ``swarms`` (default all) afresh (``seed`` reseeds the shared generator
+        first); returns the observations ``(B, N, D)`` of every swarm."""
+        if seed is not None and (isinstance(seed, bool) or not is_int(seed)):
+            raise ValueError(f"seed must be an integer or None, got {seed!r}")
+        self.sim.reset(seed=None if seed is None else int(seed), swarms=swarms)
+        if swarms is None:
+            self.term_sums[:] = 0.0
+        else:
+            self.term_sums[swarms] = 0.0
+        return self.observations()
+
+    def check_actions(self, actions: Any) -> np.ndarray:
+        """``actions`` as int64 ``(B, N, 3)``, or ValueError naming what is wrong."""
+        return self.sim.check_actions(actions)
+
+    def step(self, actions: np.ndarray, *, validated: bool = False) -> StepResult:
+        """Advance every swarm one control step. ``actions``: ``(B, N, 3)`` integers (motion,
+        update, signal), checked unless ``validated`` (from :meth:`check_actions`)."""
+        self.sim.step(actions, validated=validated)
+        shares = reward_shares(self.sim, REWARD_TERMS)
+        self.last_shares = shares
+        per_robot = combine(shares, self.weights)
+        swarm_reward = per_robot.sum(axis=1)
+        if self.config.reward == "shared":
+            rewards = np.repeat(swarm_reward[:, None], self.n_robots, axis=1)
+        else:
+            rewards = per_robot
+        terms = np.stack([shares[t] for t in REWARD_TERMS]).sum(axis=-1).T
+        self.term_sums += terms
+        return StepResult(self.observations(), rewards, swarm_reward, terms,
+                          self.sim.steps >= self.max_cycles, shares)
+
+    def observations(self) -> np.ndarray:
+        """Observations ``(B, N, D)`` float32 of every robot now."""
+        return build_observations(self.sim, self.layout, self.horizon_s)
+
+    def episode_info(self, swarm: int) -> dict[str, Any]:
+        """The end-of-episode info of swarm ``swarm``: its metrics now, the episode sums of
+        every reward term and its index."""
+        b = int(swarm)
+        return {
+            "episode_metrics": swarm_metrics(self.sim, b),
+            "episode_reward_terms": dict(zip(REWARD_TERMS, self.term_sums[b].tolist(),
+                                             strict=True)),
+            "swarm": b,
+        }
+
+    # ------------------------------------------------------------------ analysis
+    def metrics(self, swarm: int = 0) -> dict[str, float]:
+        """The paper's metrics of swarm ``swarm`` now (:func:`kilo_env.measure.swarm_metrics`)."""
+        return swarm_metrics(self.sim, self._swarm(swarm))
+
+    def state(self, swarm: int = 0) -> np.ndarray:
+        """Global state ``(6 N,)`` float32 of one swarm: per robot x / h, y / h, cos, sin of
+        heading, estimate / 1023, light / 1023 (``h`` the ROI's half-width)."""
+        b = self._swarm(swarm)
+        sim, h = self.sim, self.sim.field.roi_half_width_m
+        st = np.stack(
+            [sim.pos[b, :, 0] / h, sim.pos[b, :, 1] / h, np.cos(sim.heading[b]),
+             np.sin(sim.heading[b]), sim.estimate[b] / LIGHT_MAX, sim.light[b] / LIGHT_MAX],
+            axis=-1,
+        )
+        return st.astype(np.float32).reshape(-1)
+
+    def state_space(self) -> spaces.Box:
+        """The Box of :meth:`state`."""
+        n = self.n_robots
+        low = np.tile(np.array([-np.inf, -np.inf, -1, -1, 0, 0], dtype=np.float32), n)
+        high = np.tile(np.array([np.inf, np.inf, 1, 1, 1, 1], dtype=np.float32), n)
+        return spaces.Box(low=low, high=high, dtype=np.float32)
+
+    def frame(self, swarm: int = 0) -> np.ndarray:
+        """An ``(S, S, 3)`` uint8 image of swarm ``swarm``: field, robots coloured by estimate,
+        links, ROI."""
+        b = self._swarm(swarm)
+        if self._renderer is None:
+            from kilo_env.rendering import Renderer
+
+            cfg = self.config
+            self._renderer = Renderer(self.sim.field, size_px=cfg.render_size_px,
+                                      extent_m=cfg.render_extent_m,
+                                      roi_half_width_m=self.sim.field.roi_half_width_m,
+                                      r_robot_m=cfg.swarm.radius_m)
+        return self._renderer.frame(self.sim.pos[b], self.sim.estimate[b],
+                                    links=self.sim.swarm_links(b), t_s=float(self.sim.time_s[b]))
+
+    def close(self) -> None:
+        self._renderer = None
+
+    def _swarm(self, swarm: int) -> int:
+        if isinstance(swarm, bool) or not is_int(swarm) or not 0 <= swarm < self.n_swarms:
+            raise ValueError(f"swarm must be an integer in 0..{self.n_swarms - 1}, got {swarm!r}")
+        return int(swarm)
