@@ -19,7 +19,13 @@ from kilo_env.checks import int_at_least as _int_at_least
 from kilo_env.checks import number_above as _number_above
 from kilo_env.checks import number_at_least as _number_at_least
 from kilo_env.checks import number_in as _number_in
-from kilo_env.fields import Field, field_from_dict, make_field
+from kilo_env.fields import (
+    Field,
+    FieldDistribution,
+    field_distribution,
+    field_from_dict,
+    make_field,
+)
 from kilo_env.reward import REWARD_TERMS  # declared once, with the terms themselves
 
 REWARD_MODES = ("shared", "local")
@@ -33,8 +39,10 @@ class SwarmConfig:
     n_robots: int = 40
     """Robots per swarm [paper: 40]."""
     field: Any = "radial"
-    """Light field: a name (see ``kilo_env.fields.FIELD_NAMES``), a Field, an array or a
-    callable ``f(points[..., 2]) -> values[...]``; stored as a :class:`Field`."""
+    """Light field: a name (see ``kilo_env.fields.FIELD_NAMES``), a Field, a ``field_to_dict``
+    dict, an array or a callable ``f(points[..., 2]) -> values[...]`` (stored as a
+    :class:`Field`); or ``"random"`` / ``"random:NAME"`` / a FieldDistribution (stored as a
+    :class:`FieldDistribution`): every swarm draws a new field at each reset."""
     dt_s: float = 1.0
     """Control step: one decision of every robot [s] ([FW] random-walk choice every ~32 ticks)."""
     substeps: int = 10
@@ -199,13 +207,30 @@ def resolve_env_config(config: EnvConfig | None, kwargs: dict[str, Any]) -> EnvC
     return config
 
 
-def _field_or_error(value: Any) -> Field:
-    if isinstance(value, Field):
+def field_of(value: Any) -> Field:
+    """One fixed field from anything ``field=`` accepts except distributions, or
+    ValueError."""
+    field = _field_or_error(value)
+    if not isinstance(field, Field):
+        raise ValueError(f"expected one field, not a distribution, got {value!r}")
+    return field
+
+
+RANDOM_FIELD = "random"
+"""``field="random"`` draws every swarm a new field from the ``train`` distribution at each
+reset; ``"random:NAME"`` from the distribution preset ``NAME``."""
+
+
+def _field_or_error(value: Any) -> Field | FieldDistribution:
+    if isinstance(value, Field | FieldDistribution):
         return value
+    if isinstance(value, str) and (value == RANDOM_FIELD or value.startswith(RANDOM_FIELD + ":")):
+        return field_distribution(value.partition(":")[2] or "train")
     if isinstance(value, dict):  # field_to_dict output: light models and images only
         return field_from_dict(value)
     if isinstance(value, str | np.ndarray) or isinstance(value, Callable):
         return make_field(value)
     raise ValueError(
-        f"field must be a field name, a Field, an array or a callable, got {type(value).__name__}"
+        "field must be a field name, 'random[:DISTRIBUTION]', a Field, a FieldDistribution, "
+        f"an array or a callable, got {type(value).__name__}"
     )

@@ -35,10 +35,14 @@ from kilo_env import estimates, messages, motion, sensing, stepper
 from kilo_env.actions import N_MOTIONS, N_UPDATES
 from kilo_env.config import SwarmConfig
 from kilo_env.contacts import CONTACT_STATS, resolve_contacts
-from kilo_env.fields import LIGHT_MAX
+from kilo_env.fields import LIGHT_MAX, Field, FieldBatch, FieldDistribution
 from kilo_env.pairs import Pairs, pairs_within
 
-__all__ = ["SwarmSim", "resolve_contacts"]
+__all__ = ["FIELD_STREAM", "SwarmSim", "resolve_contacts"]
+
+FIELD_STREAM = 0x6669656C64
+"""Seed stream of the field draws: ``reset(seed)`` seeds them with ``[seed, FIELD_STREAM]``,
+so a swarm's start, noise and motion are the same whichever field it is given."""
 
 
 class SwarmSim:
@@ -65,7 +69,13 @@ class SwarmSim:
     nb_signal      (B, N, K)    their signals
     links          Pairs        true pairs closer than ``r_comm_m`` (flat indices; empty
                                 before the first reset)
+    fields         FieldBatch   every swarm's light field (its own ground truth)
     ============== ============ ============================================================
+
+    Fields: ``config.field`` is one :class:`~kilo_env.fields.Field` for every swarm, or a
+    :class:`~kilo_env.fields.FieldDistribution` from which every swarm draws a new field at
+    each of its resets (generator ``field_rng``, seeded by ``reset(seed)``);
+    ``reset(fields=...)`` gives chosen swarms chosen fields for their next episode instead.
 
     ``backend`` (``"numpy"`` or ``"numba"``, default :func:`kilo_env.backend.get_backend`)
     selects the implementation; it may be changed between steps.
@@ -82,11 +92,19 @@ class SwarmSim:
             raise ValueError(f"max_neighbours must be an integer >= 1, got {max_neighbours!r}")
         self.backend = _backend.resolve(backend)
         self.config = config
-        self.field = config.field
         self.n_swarms = int(n_swarms)
         self.n_robots = config.n_robots
         self.max_neighbours = int(max_neighbours)
         self.rng = np.random.default_rng()
+        self.field_rng = np.random.default_rng()
+        """The generator of the field draws (``config.field`` a distribution)."""
+        source = config.field
+        self.distribution: FieldDistribution | None = (
+            source if isinstance(source, FieldDistribution) else None)
+        first = source if self.distribution is None else source.sample_one(
+            np.random.default_rng(FIELD_STREAM))  # a placeholder until the first reset
+        self.fields = FieldBatch.shared(first, self.n_swarms)
+        self._fields_version = 0
         b, n, k = self.n_swarms, self.n_robots, self.max_neighbours
         self.pos = np.zeros((b, n, 2))
         self.heading = np.zeros((b, n))
@@ -111,24 +129,40 @@ class SwarmSim:
         self._step_params: stepper.StepParams | None = None
         self._message_params = messages.params(config)
         self._contact_stats = np.zeros(len(CONTACT_STATS), dtype=np.int64)
-        self._field_cache: tuple | None = None  # (field, steps, pos, values) of the last reading
+        self._field_cache: tuple | None = None  # (version, steps, pos, values) of the last reading
 
     # ------------------------------------------------------------------ time
+    @property
+    def field(self) -> Field:
+        """Swarm 0's field (the only swarm of a ParallelEnv); ``fields[b]`` for swarm ``b``."""
+        return self.fields[0]
+
     @property
     def time_s(self) -> np.ndarray:
         """Robot time since reset of every swarm [s], shape ``(B,)``."""
         return self.steps * self.config.dt_s
 
     # ------------------------------------------------------------------ reset
-    def reset(self, seed: int | None = None, swarms: np.ndarray | None = None) -> None:
-        """Start swarms ``swarms`` (default all) afresh: a dense hexagonal patch near the
-        centre with random rotation, offset, jitter and headings, new calibrations, estimates
-        initialised to the first light reading. ``seed`` reseeds the generator first."""
+    def reset(self, seed: int | None = None, swarms: np.ndarray | None = None,
+              fields: Field | list[Field] | None = None) -> None:
+        """Start swarms ``swarms`` (indices or a boolean mask; default all) afresh: a dense
+        hexagonal patch near the centre with random rotation, offset, jitter and headings,
+        new calibrations, estimates initialised to the first light reading. ``seed`` reseeds
+        the generators first. Their fields: ``fields`` (one Field, or one per swarm) if
+        given, else a new draw of ``config.field`` if it is a distribution, else
+        ``config.field``."""
+        idx = self._swarm_indices(swarms)
+        if fields is not None:
+            fields = [fields] * len(idx) if isinstance(fields, Field) else list(fields)
+            if len(fields) != len(idx) or not all(isinstance(f, Field) for f in fields):
+                raise ValueError(f"fields must be a Field or {len(idx)} Fields (one per "
+                                 f"swarm reset), got {fields!r}")
         if seed is not None:
             self.rng = np.random.default_rng(seed)
-        idx = np.arange(self.n_swarms) if swarms is None else np.asarray(swarms, dtype=np.intp)
+            self.field_rng = np.random.default_rng([seed, FIELD_STREAM])
         if idx.size == 0:
             return
+        self._set_fields(idx, fields)
         cfg, rng, m = self.config, self.rng, len(idx)
         base = _hex_patch(self.n_robots, cfg.init_spacing_m)
         angle = rng.uniform(0, 2 * np.pi, size=m)
@@ -154,6 +188,37 @@ class SwarmSim:
         self.sample_count[idx] = 1
         # The first messages carry the initialised estimates; the other swarms keep theirs.
         self._sense_messages(idx)
+
+    def _swarm_indices(self, swarms: np.ndarray | None) -> np.ndarray:
+        """``swarms`` as distinct swarm indices, or ValueError."""
+        b = self.n_swarms
+        if swarms is None:
+            return np.arange(b)
+        arr = np.asarray(swarms)
+        if arr.dtype == bool:
+            if arr.shape != (b,):
+                raise ValueError(f"a boolean swarms mask must have shape ({b},), got {arr.shape}")
+            return np.flatnonzero(arr)
+        arr = np.atleast_1d(arr)
+        if arr.ndim != 1 or (arr.size and not np.issubdtype(arr.dtype, np.integer)):
+            raise ValueError(f"swarms must be swarm indices or a boolean mask, got {swarms!r}")
+        if arr.size and (arr.min() < 0 or arr.max() >= b):
+            raise ValueError(f"swarms must be in 0..{b - 1}, got {arr.tolist()}")
+        if len(np.unique(arr)) != len(arr):
+            raise ValueError(f"swarms must not repeat, got {arr.tolist()}")
+        return arr.astype(np.intp)
+
+    def _set_fields(self, idx: np.ndarray, fields: list[Field] | None) -> None:
+        """The fields of the next episode of swarms ``idx`` (see :meth:`reset`)."""
+        if fields is None and self.distribution is not None:
+            fields = self.distribution.sample(self.field_rng, len(idx))
+        elif fields is None:
+            base = self.config.field
+            if all(self.fields[int(b)] is base for b in idx):
+                return
+            fields = [base] * len(idx)
+        self.fields.replace(idx, fields)
+        self._fields_version += 1
 
     # ------------------------------------------------------------------ step
     def check_actions(self, actions: np.ndarray) -> np.ndarray:
@@ -307,13 +372,14 @@ class SwarmSim:
         """The noise-free field at the robots of ``swarms`` (None: all) at their swarms'
         times: the one place the simulator evaluates its field(s)."""
         if swarms is not None:
-            return sensing.field_at(self.field, self.pos[swarms], self.time_s[swarms])
+            return sensing.field_at(self.fields, self.pos[swarms], self.time_s[swarms], swarms)
         c = self._field_cache
-        if (c is not None and c[0] is self.field and np.array_equal(c[1], self.steps)
+        if (c is not None and c[0] == self._fields_version and np.array_equal(c[1], self.steps)
                 and np.array_equal(c[2], self.pos)):
             return c[3].copy()
-        vals = np.asarray(sensing.field_at(self.field, self.pos, self.time_s), dtype=np.float64)
-        self._field_cache = (self.field, self.steps.copy(), self.pos.copy(), vals.copy())
+        vals = np.asarray(sensing.field_at(self.fields, self.pos, self.time_s), dtype=np.float64)
+        self._field_cache = (self._fields_version, self.steps.copy(), self.pos.copy(),
+                             vals.copy())
         return vals
 
     def true_field(self) -> np.ndarray:
@@ -323,12 +389,8 @@ class SwarmSim:
     def ground_truth(self) -> tuple[np.ndarray, np.ndarray]:
         """``(z_gt, variance)``, each ``(B,)``: every swarm's field's true mean over the ROI and
         its variance, at the swarm's current time."""
-        field, b = self.field, self.n_swarms
-        if field.time_varying:
-            times = [float(t) for t in self.time_s]
-            return (np.array([field.z_gt(t) for t in times]),
-                    np.array([field.variance(t) for t in times]))
-        return np.full(b, field.z_gt()), np.full(b, field.variance())
+        t = self.time_s
+        return self.fields.z_gt(t), self.fields.variance(t)
 
     def swarm_links(self, swarm: int) -> tuple[np.ndarray, np.ndarray]:
         """True links ``(i, j)`` of one swarm, as robot indices within it."""

@@ -16,7 +16,9 @@ Reward               ``-sum_k w_k term_k`` of dimensionless error terms (``kilo_
                      ``reward="shared"`` gives every robot the swarm's value, ``"local"`` each
                      robot its own share (the shares sum to the swarm's value)
 Start state          hexagonal patch (40 mm spacing) near the origin, random rotation, jitter
-                     and headings; estimates = first light reading
+                     and headings; estimates = first light reading; the field: ``field=``
+                     (fixed), or with ``field="random"`` a new draw of the training
+                     distribution at every reset (``reset(options={"field": F})`` fixes one)
 Episode end          no termination; truncation after ``max_cycles`` control steps
 State                ``Box((6 N,))``: per robot x / 0.45 m, y / 0.45 m, cos, sin of heading,
                      estimate / 1023, light / 1023 (for centralised critics)
@@ -31,8 +33,10 @@ Reward terms (declared in ``kilo_env.reward``; ``reward_weights`` picks and weig
 
 {reward_table}
 
-``infos[agent]["reward_terms"]`` holds every reward term's swarm value (unweighted) and
-``infos[agent]["reward_swarm"]`` the swarm's total reward. ``env.metrics()`` returns the
+``infos[agent]["reward_terms"]`` holds every reward term's swarm value (unweighted),
+``infos[agent]["reward_swarm"]`` the swarm's total reward and ``infos[agent]["z_gt"]`` the
+episode's ground truth (never part of an observation); ``env.field`` is the episode's field.
+``env.metrics()`` returns the
 paper's metrics of the true state; ``env.positions``, ``env.headings`` and ``env.estimates``
 are read-only copies of it, for analysis only.
 
@@ -116,12 +120,21 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
 
     # ------------------------------------------------------------------ API
     def reset(self, seed: int | None = None, options: dict | None = None):
-        """Start a new episode; ``seed`` makes it reproducible. ``options`` is accepted for
-        API compatibility and currently unused."""
-        obs = self.task.reset(seed=seed)[0]
+        """Start a new episode; ``seed`` makes it reproducible (robots and, with a random
+        field, the field). ``options={"field": F}`` fixes this episode's field (anything
+        ``field=`` accepts but a distribution); without it the episode gets the config's
+        field, or a new draw when that is a distribution (``field="random"``).
+        ``infos[agent]["z_gt"]`` is the episode's ground truth (never observed)."""
+        fields = None
+        if options is not None:
+            if not isinstance(options, dict):
+                raise ValueError(f"options must be a dict or None, got {options!r}")
+            fields = options.get("field")  # other keys are ignored, as PettingZoo expects
+        obs = self.task.reset(seed=seed, fields=fields)[0]
         self.agents = list(self.possible_agents)
         self._has_reset = True
-        infos = {a: {} for a in self.agents}
+        z_gt = float(self.task.ground_truth()[0])
+        infos = {a: {"z_gt": z_gt} for a in self.agents}
         if self.render_mode == "human":
             self.render()
         return dict(zip(self.agents, obs, strict=True)), infos
@@ -139,7 +152,8 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
             rewards = dict.fromkeys(self.agents, swarm_reward)
         else:
             rewards = dict(zip(self.agents, res.rewards[0].tolist(), strict=True))
-        info = {"reward_terms": res.reward_terms(0), "reward_swarm": swarm_reward}
+        info = {"reward_terms": res.reward_terms(0), "reward_swarm": swarm_reward,
+                "z_gt": float(self.task.ground_truth()[0])}
         infos = {a: info for a in self.agents}
         obs = dict(zip(self.agents, res.observations[0], strict=True))
         done = bool(res.truncated[0])
@@ -199,6 +213,11 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
         if not self._has_reset:
             raise RuntimeError("call reset() before metrics()")
         return self.task.metrics(0)
+
+    @property
+    def field(self):
+        """The light field of the current episode (a :class:`kilo_env.fields.Field`)."""
+        return self.task.sim.fields[0]
 
     @property
     def positions(self) -> np.ndarray:

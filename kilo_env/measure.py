@@ -49,7 +49,7 @@ radius, ramp: the distance to the diagonal) add ``coordinate_{trueness,precision
 def swarm_metrics(sim: SwarmSim, swarm: int = 0) -> dict[str, float]:
     """All metrics of swarm ``swarm``. Errors are in sensor units^2 (``*_norm``: divided by the
     field's variance over the ROI), coverage in m^2, counts as ints."""
-    field = sim.field
+    field = sim.fields[swarm]
     t = float(sim.time_s[swarm])
     z_gt, var = field.z_gt(t), field.variance(t)
     pos = sim.pos[swarm]

@@ -138,6 +138,14 @@ class Renderer:
         self._bg_key: float | None = None
         self._bg_array: np.ndarray | None = None
 
+    def set_field(self, field: Any) -> None:
+        """Draw ``field`` from now on (the background is recomputed if it changed)."""
+        field = make_field(field)
+        if field is not self.field:
+            self.field = field
+            self._bg_array = None
+            self._bg_key = None
+
     # ------------------------------------------------------------------ background
 
     def background(self, t_s: float = 0.0) -> np.ndarray:

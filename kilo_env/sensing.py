@@ -10,14 +10,14 @@ from __future__ import annotations
 import numpy as np
 
 from kilo_env.backend import njit
-from kilo_env.fields import LIGHT_MAX
+from kilo_env.fields import LIGHT_MAX, FieldBatch
 
 
-def field_at(field, pos: np.ndarray, times: np.ndarray) -> np.ndarray:
-    """The noise-free ``field`` at ``pos`` ``(M, N, 2)`` of swarms at ``times`` ``(M,)``."""
-    if field.time_varying:
-        return np.stack([field(p, float(t)) for p, t in zip(pos, times, strict=True)])
-    return field(pos)
+def field_at(fields: FieldBatch, pos: np.ndarray, times: np.ndarray,
+             swarms: np.ndarray | None = None) -> np.ndarray:
+    """The noise-free light at ``pos`` ``(M, N, 2)`` of swarms ``swarms`` (default all) of
+    ``fields`` (one field per swarm) at their times ``times`` ``(M,)``."""
+    return fields.values(pos, times, swarms=swarms)
 
 
 def read_light(vals: np.ndarray, noise: np.ndarray, sigma: float) -> np.ndarray:

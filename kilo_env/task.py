@@ -27,7 +27,7 @@ from gymnasium import spaces
 
 from kilo_env.actions import N_MOTIONS, N_UPDATES
 from kilo_env.checks import is_int
-from kilo_env.config import REWARD_TERMS, EnvConfig
+from kilo_env.config import REWARD_TERMS, EnvConfig, field_of
 from kilo_env.core import SwarmSim
 from kilo_env.fields import LIGHT_MAX
 from kilo_env.measure import swarm_metrics
@@ -85,12 +85,18 @@ class Task:
         self._renderer = None
 
     # ------------------------------------------------------------------ episode
-    def reset(self, seed: int | None = None, swarms: np.ndarray | None = None) -> np.ndarray:
-        """Start swarms ``swarms`` (default all) afresh (``seed`` reseeds the shared generator
-        first); returns the observations ``(B, N, D)`` of every swarm."""
+    def reset(self, seed: int | None = None, swarms: np.ndarray | None = None,
+              fields: Any = None) -> np.ndarray:
+        """Start swarms ``swarms`` (default all) afresh (``seed`` reseeds the generators
+        first); returns the observations ``(B, N, D)`` of every swarm. ``fields``: the field
+        of their next episode (anything ``field=`` accepts, or one per swarm), else the
+        config's field or a new draw of its distribution."""
         if seed is not None and (isinstance(seed, bool) or not is_int(seed)):
             raise ValueError(f"seed must be an integer or None, got {seed!r}")
-        self.sim.reset(seed=None if seed is None else int(seed), swarms=swarms)
+        if fields is not None:
+            fields = ([field_of(f) for f in fields] if isinstance(fields, list | tuple)
+                      else field_of(fields))
+        self.sim.reset(seed=None if seed is None else int(seed), swarms=swarms, fields=fields)
         if swarms is None:
             self.term_sums[:] = 0.0
         else:
@@ -121,6 +127,10 @@ class Task:
     def observations(self) -> np.ndarray:
         """Observations ``(B, N, D)`` float32 of every robot now."""
         return build_observations(self.sim, self.layout, self.horizon_s)
+
+    def ground_truth(self) -> np.ndarray:
+        """Every swarm's ground truth ``z_gt`` (its field's mean over the ROI) now, ``(B,)``."""
+        return self.sim.ground_truth()[0]
 
     def episode_info(self, swarm: int) -> dict[str, Any]:
         """The end-of-episode info of swarm ``swarm``: its metrics now, the episode sums of
@@ -165,10 +175,11 @@ class Task:
             from kilo_env.rendering import Renderer
 
             cfg = self.config
-            self._renderer = Renderer(self.sim.field, size_px=cfg.render_size_px,
+            self._renderer = Renderer(self.sim.fields[b], size_px=cfg.render_size_px,
                                       extent_m=cfg.render_extent_m,
                                       roi_half_width_m=self.sim.field.roi_half_width_m,
                                       r_robot_m=cfg.swarm.radius_m)
+        self._renderer.set_field(self.sim.fields[b])
         return self._renderer.frame(self.sim.pos[b], self.sim.estimate[b],
                                     links=self.sim.swarm_links(b), t_s=float(self.sim.time_s[b]))
 
