@@ -21,11 +21,11 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
+from kilo_env.actions import Motion, Update
 from kilo_env.baselines.motion import CBPT, CBPTParams, random_walk
 from kilo_env.baselines.obs import ObsView, SlotIndex
 from kilo_env.baselines.policy import action_nvec, check_observations, policy_rng
-
-from kilo_env.actions import Motion, Update
 from kilo_env.checks import int_at_least
 from kilo_env.observation import ObservationLayout
 

@@ -56,6 +56,8 @@ from enum import IntEnum
 from typing import Any
 
 import numpy as np
+
+from kilo_env.actions import Motion, Update
 from kilo_env.baselines.motion import (
     CBPT,
     CBPTParams,
@@ -63,8 +65,6 @@ from kilo_env.baselines.motion import (
 )
 from kilo_env.baselines.obs import ObsView, SlotIndex
 from kilo_env.baselines.policy import check_observations, policy_rng
-
-from kilo_env.actions import Motion, Update
 from kilo_env.checks import int_at_least, number_above, number_at_least
 from kilo_env.observation import ObservationLayout
 

@@ -267,10 +267,10 @@ def _core_stepper(b: int, n: int, seed: int = 0, motion: bool = True
                   ) -> tuple[Callable[[], None], Any]:
     """One step of the batched core as the VecEnv uses it: SwarmSim.step, observations and
     every reward term. ``motion=False``: every robot STOPs (no new contacts)."""
-    from kilo_env.config import REWARD_TERMS, SwarmConfig
+    from kilo_env.config import SwarmConfig
     from kilo_env.core import SwarmSim
     from kilo_env.observation import ObservationLayout, build_observations
-    from kilo_env.reward import combine, reward_shares
+    from kilo_env.reward import REWARD_TERMS, combine, reward_shares
 
     cfg = SwarmConfig(n_robots=n)
     sim = SwarmSim(cfg, n_swarms=b)

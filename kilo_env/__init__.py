@@ -18,9 +18,10 @@ VecEnv :class:`kilo_env.vec_env.KiloVecEnv` (an optional extra: ``kilo_env[train
 from __future__ import annotations
 
 from kilo_env.actions import Motion, Update
-from kilo_env.config import EnvConfig, SwarmConfig
+from kilo_env.config import SwarmConfig
 from kilo_env.core import SwarmSim
 from kilo_env.env import env, parallel_env, raw_env, register_envs
+from kilo_env.env_config import EnvConfig
 from kilo_env.fields import Field, make_field
 from kilo_env.task import Task
 

@@ -16,6 +16,10 @@ from kilo_env.baselines import POLICY_NAMES as POLICIES
 from kilo_env.checks import positive_int
 from kilo_env.fields import FIELD_NAMES
 
+FIELD_CHOICES = (*FIELD_NAMES, "random")
+"""``--field`` values: the fixed presets, or ``random``: a new field from the training
+distribution at every reset."""
+
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -61,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
     ev.add_argument("--t-sw", type=positive_int, default=80,
                     help="exploration samples of the individual control (default 80)")
-    ev.add_argument("--field", default="radial", choices=FIELD_NAMES, help="default radial")
+    ev.add_argument("--field", default="radial", choices=FIELD_CHOICES, help="default radial")
     ev.add_argument("--robots", type=positive_int, default=None,
                     help="swarm size (default 40)")
     ev.add_argument("--episodes", type=positive_int, default=None,
@@ -118,7 +122,7 @@ def _add_episode_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--t-sw", type=positive_int, default=80,
                    help="exploration samples of the individual control (default 80)")
     p.add_argument("--robots", type=positive_int, default=40, help="swarm size N (default 40)")
-    p.add_argument("--field", default="radial", choices=FIELD_NAMES,
+    p.add_argument("--field", default="radial", choices=FIELD_CHOICES,
                    help="light field (default radial)")
     p.add_argument("--steps", type=positive_int, default=1000,
                    help="control steps of dt_s = 1 s robot time each (default 1000)")

@@ -1,4 +1,6 @@
-"""Typed, validated, frozen configuration of the swarm simulation and of the environment.
+"""Typed, validated, frozen configuration of the swarm simulation (:class:`SwarmConfig`) and
+the conversion of ``field=`` values. Simulation level: knows no reward, observation or task
+(those settings are :class:`kilo_env.env_config.EnvConfig`).
 
 Defaults follow ``docs/SOURCES.md``; the docstring of each field names its source:
 [K12] Rubenstein et al. 2012 / kilolib, [ARGoS] the ARGoS Kilobot plugin, [fork] the paper's
@@ -7,10 +9,9 @@ authors' ARGoS fork, [FW] the authors' firmware for the paper, [Kilombo], [Kilos
 
 from __future__ import annotations
 
-import dataclasses
 import math
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -26,10 +27,6 @@ from kilo_env.fields import (
     field_from_dict,
     make_field,
 )
-from kilo_env.reward import REWARD_TERMS  # declared once, with the terms themselves
-
-REWARD_MODES = ("shared", "local")
-RENDER_MODES = ("human", "rgb_array")
 
 
 @dataclass(frozen=True)
@@ -128,83 +125,6 @@ class SwarmConfig:
     def p_heard(self) -> float:
         """Probability that a robot in range is heard at least once in a control step."""
         return 1.0 - (1.0 - self.p_success) ** self.messages_per_step
-
-
-@dataclass(frozen=True)
-class EnvConfig:
-    """The PettingZoo environment around one swarm."""
-
-    swarm: SwarmConfig = field(default_factory=SwarmConfig)
-    max_cycles: int = 1200
-    """Control steps per episode; the paper's controller needs ~800-1000 s of robot time."""
-    max_neighbours: int = 8
-    """K: heard neighbours listed in an observation, nearest first."""
-    reward: str = "shared"
-    """``"shared"``: every agent gets the swarm's reward; ``"local"``: each robot its own
-    share, the shares summing to the swarm's reward."""
-    reward_weights: Mapping[str, float] = field(
-        default_factory=lambda: {"spatial_accuracy": 1.0, "accuracy": 1.0, "lost": 1.0}
-    )
-    """Weights of the reward terms (each a dimensionless cost, see ``kilo_env.reward``)."""
-    render_mode: str | None = None
-    render_size_px: int = 480
-    render_extent_m: float = 0.7
-    """Half-width of the rendered square [m]; robots beyond it are drawn at its edge."""
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.swarm, SwarmConfig):
-            raise ValueError(f"swarm must be a SwarmConfig, got {type(self.swarm).__name__}")
-        _int_at_least("max_cycles", self.max_cycles, 1)
-        _int_at_least("max_neighbours", self.max_neighbours, 1)
-        _int_at_least("render_size_px", self.render_size_px, 32)
-        _number_above("render_extent_m", self.render_extent_m, 0.0)
-        if self.reward not in REWARD_MODES:
-            raise ValueError(f"reward must be one of {REWARD_MODES}, got {self.reward!r}")
-        if self.render_mode is not None and self.render_mode not in RENDER_MODES:
-            raise ValueError(
-                f"render_mode must be None or one of {RENDER_MODES}, got {self.render_mode!r}"
-            )
-        if not isinstance(self.reward_weights, Mapping):
-            raise ValueError(
-                f"reward_weights must be a mapping of term -> weight, got {self.reward_weights!r}"
-            )
-        weights = dict(self.reward_weights)
-        for term, w in weights.items():
-            if term not in REWARD_TERMS:
-                raise ValueError(
-                    f"reward_weights has unknown term {term!r}; allowed terms: {REWARD_TERMS}"
-                )
-            _number_at_least(f"reward_weights[{term!r}]", w, 0.0)
-        object.__setattr__(self, "reward_weights", weights)
-
-
-def env_config_from_kwargs(**kwargs: Any) -> EnvConfig:
-    """An :class:`EnvConfig` from flat keywords (any field of EnvConfig or SwarmConfig)."""
-    env_names = {f.name for f in dataclasses.fields(EnvConfig)} - {"swarm"}
-    swarm_names = {f.name for f in dataclasses.fields(SwarmConfig)}
-    unknown = sorted(set(kwargs) - env_names - swarm_names - {"swarm"})
-    if unknown:
-        raise ValueError(
-            f"unknown config keyword(s) {unknown}; allowed: {sorted(env_names | swarm_names)}"
-        )
-    swarm = kwargs.pop("swarm", None)
-    swarm_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k in swarm_names}
-    if swarm is None:
-        swarm = SwarmConfig(**swarm_kwargs)
-    elif swarm_kwargs:
-        swarm = dataclasses.replace(swarm, **swarm_kwargs)
-    return EnvConfig(swarm=swarm, **kwargs)
-
-
-def resolve_env_config(config: EnvConfig | None, kwargs: dict[str, Any]) -> EnvConfig:
-    """``config`` itself, or an EnvConfig from the flat keywords; not both."""
-    if config is None:
-        return env_config_from_kwargs(**kwargs)
-    if kwargs:
-        raise ValueError(f"pass either config= or keywords, not both (got {sorted(kwargs)})")
-    if not isinstance(config, EnvConfig):
-        raise ValueError(f"config must be an EnvConfig, got {type(config).__name__}")
-    return config
 
 
 def field_of(value: Any) -> Field:

@@ -58,7 +58,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils import BaseWrapper, OrderEnforcingWrapper
 from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
-from kilo_env.config import EnvConfig, resolve_env_config
+from kilo_env.env_config import EnvConfig, resolve_env_config
 from kilo_env.observation import size_formula, slot_table
 from kilo_env.reward import term_table
 from kilo_env.task import Task
@@ -76,7 +76,7 @@ AGENT_PREFIX = "kilobot_"
 class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming convention
     """Kilobot collective estimation as a PettingZoo ParallelEnv (see the module docstring).
 
-    Keywords: any field of :class:`kilo_env.config.EnvConfig` or
+    Keywords: any field of :class:`kilo_env.env_config.EnvConfig` or
     :class:`kilo_env.config.SwarmConfig` (``n_robots``, ``field``, ``max_cycles``, ``dt_s``,
     ``r_comm_m``, ``reward``, ``reward_weights``, ``render_mode``, ...), or ``config=`` an
     EnvConfig. Every value is validated; a bad one raises ``ValueError``.

@@ -2,7 +2,7 @@
 
 Every term is a cost >= 0 (trueness may be negative per robot), computed for every swarm of the
 batch as per-robot shares ``(B, N)`` that sum over the robots to the swarm's value. The terms
-are declared once, in :data:`REWARD_TERM_SPECS`; ``config.REWARD_TERMS``, the table below and
+are declared once, in :data:`REWARD_TERM_SPECS`; ``REWARD_TERMS``, the table below and
 the allowed keys of ``reward_weights`` all derive from it:
 
 {table}
@@ -27,8 +27,8 @@ import numpy as np
 from kilo_env.backend import njit
 from kilo_env.metrics import connected_component_labels, error_shares, union_find_labels
 
-# ``sim`` below is a :class:`kilo_env.core.SwarmSim` (not imported: ``kilo_env.config`` takes
-# the term names from this module, and the core imports the config).
+# ``sim`` below is a :class:`kilo_env.core.SwarmSim` (not imported: the terms read only its
+# arrays, so any object with the same attributes will do).
 Sim = Any
 
 
@@ -95,7 +95,8 @@ REWARD_TERM_SPECS: tuple[RewardTerm, ...] = (
 """The reward terms, declared once (see the module docstring)."""
 
 REWARD_TERMS: tuple[str, ...] = tuple(t.name for t in REWARD_TERM_SPECS)
-"""Names of every reward term, in declaration order (re-exported by ``kilo_env.config``)."""
+"""Names of every reward term, in declaration order (the allowed keys of
+``kilo_env.env_config.EnvConfig.reward_weights``)."""
 _SPECS = {t.name: t for t in REWARD_TERM_SPECS}
 if len(_SPECS) != len(REWARD_TERM_SPECS):
     raise ValueError(f"REWARD_TERM_SPECS has duplicate names: {REWARD_TERMS}")

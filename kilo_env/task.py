@@ -27,12 +27,13 @@ from gymnasium import spaces
 
 from kilo_env.actions import N_MOTIONS, N_UPDATES
 from kilo_env.checks import is_int
-from kilo_env.config import REWARD_TERMS, EnvConfig, field_of
+from kilo_env.config import field_of
 from kilo_env.core import SwarmSim
+from kilo_env.env_config import EnvConfig
 from kilo_env.fields import LIGHT_MAX
 from kilo_env.measure import swarm_metrics
 from kilo_env.observation import ObservationLayout, build_observations
-from kilo_env.reward import combine, reward_shares
+from kilo_env.reward import REWARD_TERMS, combine, reward_shares
 
 __all__ = ["StepResult", "Task"]
 
@@ -57,7 +58,7 @@ class StepResult:
 class Task:
     """Collective estimation for ``n_swarms`` swarms of ``config.swarm.n_robots`` robots.
 
-    ``config``: an :class:`~kilo_env.config.EnvConfig`; bad values raise ``ValueError``.
+    ``config``: an :class:`~kilo_env.env_config.EnvConfig`; bad values raise ``ValueError``.
     """
 
     def __init__(self, config: EnvConfig, n_swarms: int = 1):

@@ -55,7 +55,7 @@ except ImportError as err:  # an optional extra
         "pip install 'kilo_env[training]'"
     ) from err
 
-from kilo_env.config import EnvConfig, resolve_env_config
+from kilo_env.env_config import EnvConfig, resolve_env_config
 from kilo_env.task import Task
 
 __all__ = ["KiloVecEnv"]
@@ -65,7 +65,7 @@ class KiloVecEnv(VecEnv):
     """``n_swarms`` Kilobot swarms as ``n_swarms * n_robots`` SB3 env slots (module docstring).
 
     Keywords: ``n_swarms`` (default 1) and the ParallelEnv's keywords (any field of
-    :class:`~kilo_env.config.EnvConfig` or :class:`~kilo_env.config.SwarmConfig`), or
+    :class:`~kilo_env.env_config.EnvConfig` or :class:`~kilo_env.config.SwarmConfig`), or
     ``config=`` an EnvConfig. Bad values raise ``ValueError``.
     """
 

@@ -14,12 +14,12 @@ import pytest
 
 from kilo_env import backend as kb
 from kilo_env import pairs as nb
-from kilo_env.config import REWARD_TERMS, SwarmConfig
+from kilo_env.config import SwarmConfig
 from kilo_env.core import SwarmSim, resolve_contacts
 from kilo_env.metrics import connected_component_labels
 from kilo_env.observation import ObservationLayout, build_observations
 from kilo_env.pairs import DENSE_MAX_N, default_method, pairs_within
-from kilo_env.reward import in_giant_component, reward_shares
+from kilo_env.reward import REWARD_TERMS, in_giant_component, reward_shares
 
 pytestmark = pytest.mark.skipif(not kb.HAVE_NUMBA, reason="numba is not installed")
 

@@ -10,7 +10,7 @@ import kilo_env
 from kilo_env import backend as _backend
 from kilo_env.config import SwarmConfig
 from kilo_env.core import SwarmSim
-from kilo_env.fields import FieldDistribution, LightModel, ROI_HALF_WIDTH_M, field_distribution
+from kilo_env.fields import ROI_HALF_WIDTH_M, FieldDistribution, LightModel, field_distribution
 from kilo_env.observation import ObservationLayout
 
 

@@ -14,9 +14,11 @@ from pettingzoo.test import api_test, parallel_api_test, parallel_seed_test
 import kilo_env
 from kilo_env import backend, observation, reward
 from kilo_env.actions import N_MOTIONS, N_UPDATES
-from kilo_env.config import REWARD_TERMS, EnvConfig, SwarmConfig
+from kilo_env.config import SwarmConfig
 from kilo_env.core import SwarmSim
+from kilo_env.env_config import EnvConfig
 from kilo_env.observation import ObservationLayout, Slot, build_observations
+from kilo_env.reward import REWARD_TERMS
 from kilo_env.task import Task
 
 env_module = sys.modules["kilo_env.env"]  # ``kilo_env.env`` is the AEC factory function

@@ -7,12 +7,12 @@ import pytest
 
 pytest.importorskip("stable_baselines3")
 
-from kilo_env.baselines import make_policy  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.monitor import Monitor  # noqa: E402
 from stable_baselines3.common.vec_env import VecEnv, VecMonitor, VecNormalize  # noqa: E402
 
 import kilo_env  # noqa: E402
+from kilo_env.baselines import make_policy  # noqa: E402
 from kilo_env.vec_env import KiloVecEnv  # noqa: E402
 
 B, N, T = 3, 5, 6

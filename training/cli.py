@@ -20,6 +20,10 @@ from pathlib import Path
 from kilo_env.checks import int_at_least, positive_int
 from kilo_env.fields import FIELD_NAMES
 
+FIELD_CHOICES = (*FIELD_NAMES, "random")
+"""``--field`` values: the fixed presets, or ``random``: a new field from the training
+distribution at every reset."""
+
 
 # ---------------------------------------------------------------------------------- train
 def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -32,8 +36,9 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
         "DIR/vecnormalize.pkl, checkpoints in DIR/checkpoints and TensorBoard logs in DIR/tb.")
     parser.add_argument("--robots", type=positive_int, default=None,
                         help="swarm size of the final curriculum stage (default 40)")
-    parser.add_argument("--field", choices=FIELD_NAMES, default=None,
-                        help="light field (default radial)")
+    parser.add_argument("--field", choices=FIELD_CHOICES, default=None,
+                        help="light field (default: the recipe's, random: a new field from "
+                        "the training distribution at every reset)")
     parser.add_argument("--total-steps", type=positive_int, default=None,
                         help="agent-steps (samples) to train for")
     parser.add_argument("--seed", type=int, default=None, help="run seed (default 0)")
@@ -179,7 +184,7 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
     parser.add_argument("--ppo", action="append", default=[], metavar="PATH",
                         help="a trained run directory or model.zip (repeatable)")
     parser.add_argument("--robots", type=positive_int, default=None, help="default 40")
-    parser.add_argument("--field", choices=FIELD_NAMES, default="radial", help="default radial")
+    parser.add_argument("--field", choices=FIELD_CHOICES, default="radial", help="default radial")
     parser.add_argument("--episodes", type=positive_int, default=None,
                         help="default 8; with --suite: episodes per field (default: the "
                         "suite's, 3)")

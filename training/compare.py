@@ -27,6 +27,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from kilo_env.atomic import atomic_path, atomic_write
 from kilo_env.baselines.experiments.harness import Evaluation, evaluate, write_results
 from kilo_env.baselines.experiments.suites import (
     PolicySpec,
@@ -36,8 +38,6 @@ from kilo_env.baselines.experiments.suites import (
     suite,
     write_suite_outputs,
 )
-
-from kilo_env.atomic import atomic_path, atomic_write
 
 COLUMNS = (
     ("accuracy_error_norm", "E_A info"),

@@ -15,9 +15,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from kilo_env.checks import int_at_least, number_at_least
-from kilo_env.config import REWARD_TERMS, env_config_from_kwargs
+from kilo_env.checks import int_at_least, number_above, number_at_least
+from kilo_env.env_config import env_config_from_kwargs
+from kilo_env.reward import REWARD_TERMS
 
+SAMPLING_MODES = ("none", "motion", "all")
+"""How a deployed policy picks actions from its distributions: ``none`` the most likely of
+every component, ``motion`` samples the motion and takes the most likely update rule and
+signal (a random walk stays random while the estimation decisions are firm), ``all``
+samples every component."""
 CLOCK_MODES = ("mask", "absolute", "episode")
 """How the policy sees the observation's clock slot: ``mask`` zeroes it (a time-invariant
 policy, the same whatever the episode length), ``absolute`` rescales it to robot time /
@@ -83,6 +89,14 @@ class TrainConfig:
     swarm's (unweighted) value of the term, e.g. ``{"lost": 2.0}`` = 2 x the fraction of the
     swarm outside the giant component -- local credit for accuracy, shared credit for
     keeping the swarm together."""
+    warm_start: dict[str, Any] = field(default_factory=dict)
+    """Imitation before PPO (:mod:`kilo_env.training.imitation`); empty: none. Keys (all
+    optional): ``teacher`` (a scripted policy name, default ``"paper"``), ``rounds``
+    (teacher episodes per swarm, default 2), ``epochs`` (default 6), ``learning_rate``
+    (default 1e-3), ``n_robots`` and ``max_cycles`` of the teacher's episodes (default: the
+    last stage's robots and 1000 steps)."""
+    deploy_sampling: str = "none"
+    """How ``ppo:DIR`` policies act after training, see :data:`SAMPLING_MODES`."""
     ppo: PPOSettings = field(default_factory=PPOSettings)
 
     def __post_init__(self) -> None:
@@ -95,6 +109,9 @@ class TrainConfig:
         """Raise ValueError on an inconsistent config (before any training starts)."""
         if not self.curriculum:
             raise ValueError("curriculum needs at least one stage")
+        if self.deploy_sampling not in SAMPLING_MODES:
+            raise ValueError(f"deploy_sampling must be one of {SAMPLING_MODES}, got "
+                             f"{self.deploy_sampling!r}")
         if self.clock not in CLOCK_MODES:
             raise ValueError(f"clock must be one of {CLOCK_MODES}, got {self.clock!r}")
         for name in ("n_slots", "total_steps", "checkpoint_every", "torch_threads"):
@@ -114,9 +131,34 @@ class TrainConfig:
                 raise ValueError(f"stage {k}: n_robots={stage.n_robots} must divide "
                                  f"n_slots={self.n_slots}")
             env_config_from_kwargs(**self.stage_env_kwargs(k))  # validates the env keywords
+        self.warm_start_settings()
         if self.ppo.batch_size > self.n_slots * self.ppo.n_steps:
             raise ValueError(f"ppo.batch_size {self.ppo.batch_size} exceeds the rollout size "
                              f"{self.n_slots * self.ppo.n_steps}")
+
+    def warm_start_settings(self) -> dict[str, Any] | None:
+        """The imitation settings with their defaults filled in, or None (no warm start);
+        ValueError naming a bad key or value."""
+        if not isinstance(self.warm_start, dict):
+            raise ValueError(f"warm_start must be a dict, got {self.warm_start!r}")
+        if not self.warm_start:
+            return None
+        defaults = {"teacher": "paper", "rounds": 2, "epochs": 6, "learning_rate": 1e-3,
+                    "n_robots": self.curriculum[-1].n_robots, "max_cycles": 1000}
+        unknown = sorted(set(self.warm_start) - set(defaults))
+        if unknown:
+            raise ValueError(f"warm_start: unknown key(s) {unknown}; allowed: {sorted(defaults)}")
+        out = {**defaults, **self.warm_start}
+        if not isinstance(out["teacher"], str) or ":" in out["teacher"]:
+            raise ValueError(f"warm_start.teacher must be a scripted policy name, got "
+                             f"{out['teacher']!r}")
+        for key in ("rounds", "epochs", "n_robots", "max_cycles"):
+            int_at_least(f"warm_start.{key}", out[key], 1)
+        number_above("warm_start.learning_rate", out["learning_rate"], 0.0)
+        if self.n_slots % out["n_robots"]:
+            raise ValueError(f"warm_start.n_robots={out['n_robots']} must divide "
+                             f"n_slots={self.n_slots}")
+        return out
 
     # ------------------------------------------------------------------ stages
     def stage_env_kwargs(self, k: int) -> dict[str, Any]:

@@ -4,9 +4,9 @@ VecNormalize, and the observation transform that the deployed policy repeats."""
 from __future__ import annotations
 
 import numpy as np
-from kilo_env.training.config import TrainConfig
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
 
+from kilo_env.training.config import TrainConfig
 from kilo_env.vec_env import KiloVecEnv
 
 CLOCK_SLOT = 3

@@ -154,8 +154,8 @@ def clone(model: Any, env: Any, data: Rollouts, epochs: int = 4, batch_size: int
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), model.max_grad_norm)
             optim.step()
-            tot_p += float(p_loss) * len(idx)
-            tot_v += float(v_loss) * len(idx)
+            tot_p += float(p_loss.detach()) * len(idx)
+            tot_v += float(v_loss.detach()) * len(idx)
             if bar is not None:
                 bar.update(1)
         pol_losses.append(tot_p / n)
@@ -187,9 +187,10 @@ def _bar(total: int, enabled: bool):
     return tqdm(total=total, desc="imitation", unit="batch", leave=False)
 
 
-def warm_start(model: Any, env: Any, teacher: str = "paper", rounds: int = 1, epochs: int = 4,
-               seed: int = 0, progress: bool = False) -> ImitationResult:
+def warm_start(model: Any, env: Any, teacher: str = "paper", rounds: int = 2, epochs: int = 6,
+               learning_rate: float = 1e-3, seed: int = 0, progress: bool = False
+               ) -> ImitationResult:
     """:func:`collect` then :func:`clone`: the whole warm start of a fresh run."""
     data = collect(env, teacher, rounds, seed)
-    return clone(model, env, data, epochs=epochs, batch_size=model.batch_size, seed=seed,
-                 progress=progress)
+    return clone(model, env, data, epochs=epochs, batch_size=model.batch_size,
+                 learning_rate=learning_rate, seed=seed, progress=progress)

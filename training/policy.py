@@ -19,20 +19,23 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from kilo_env.baselines.policy import check_observations
+from kilo_env.checks import int_at_least
+from kilo_env.observation import ObservationLayout
 from kilo_env.training.checkpoint import (
     CONFIG_FILE,
     MODEL_FILE,
     NORMALIZE_FILE,
     load_normalize_stats,
 )
-from kilo_env.training.config import TrainConfig
+from kilo_env.training.config import SAMPLING_MODES, TrainConfig
 from kilo_env.training.envs import transform_observations
 
-from kilo_env.checks import int_at_least
-from kilo_env.observation import ObservationLayout
+__all__ = ["SAMPLING_MODES", "PPOPolicy", "resolve_run_files"]
 
-__all__ = ["PPOPolicy", "resolve_run_files"]
+SAMPLING_STREAM = 0x5A
+"""Seed stream of a policy's action sampling (its own generator, seeded by ``reset``)."""
 
 
 def resolve_run_files(path: str | os.PathLike) -> tuple[Path, Path | None, Path | None]:
@@ -90,16 +93,20 @@ class PPOPolicy(SavedPolicy):
         layout: the env's observation layout (checked against the model's input size).
         horizon_s: the env's episode length in robot time (needed by the ``absolute`` and
             ``episode`` clock modes; ``make_policy`` passes the env's).
-        deterministic: most likely actions (default); False samples them with torch's global
-            generator, seeded by :meth:`reset`.
+        deterministic: True: the most likely action of every component (``sampling="none"``);
+            False: sample every component (``"all"``).
+        sampling: ``"none"``, ``"motion"`` (sample the motion, the most likely update rule and
+            signal) or ``"all"``; default: the run's ``deploy_sampling`` (``"none"`` for runs
+            without it). Samples come from the policy's own generator, seeded by
+            :meth:`reset`, so seeded episodes repeat exactly.
         torch_threads: sets torch's (process-wide) thread count; default 1, because on a swarm's
             small batch more threads only add contention (7x slower on 2 busy cores); None
             leaves it alone.
     """
 
     def __init__(self, path: str | os.PathLike, layout: ObservationLayout | None = None,
-                 horizon_s: float | None = None, deterministic: bool = True,
-                 torch_threads: int | None = 1):
+                 horizon_s: float | None = None, deterministic: bool | None = None,
+                 torch_threads: int | None = 1, sampling: str | None = None):
         import torch
         from stable_baselines3 import PPO
 
@@ -117,15 +124,31 @@ class PPOPolicy(SavedPolicy):
                              "max_neighbours differ from kilo_env.training)")
         self.layout = layout
         self.horizon_s = horizon_s
-        self.deterministic = bool(deterministic)
+        if deterministic is not None and sampling is not None:
+            raise ValueError("pass either deterministic= or sampling=, not both")
+        if sampling is None:
+            if deterministic is not None:
+                sampling = "none" if deterministic else "all"
+            else:
+                cfg = self.train_config
+                sampling = cfg.deploy_sampling if cfg is not None else "none"
+        if sampling not in SAMPLING_MODES:
+            raise ValueError(f"sampling must be one of {SAMPLING_MODES}, got {sampling!r}")
+        self.sampling = sampling
+        self.deterministic = sampling == "none"
         self.n_agents = 0
+        self._generator = None
 
     def reset(self, seed: int | None, n_agents: int) -> None:
-        self.n_agents = check_n_agents(n_agents)
-        if not self.deterministic and seed is not None:
-            import torch
+        import torch
 
-            torch.manual_seed(int(seed))
+        self.n_agents = check_n_agents(n_agents)
+        self._generator = torch.Generator()
+        if seed is None:
+            self._generator.seed()
+        else:
+            self._generator.manual_seed(int(np.random.SeedSequence([int(seed), SAMPLING_STREAM])
+                                            .generate_state(1)[0]))
 
     def preprocess(self, observations: np.ndarray) -> np.ndarray:
         """The observations as the network saw them in training."""
@@ -141,6 +164,19 @@ class PPOPolicy(SavedPolicy):
         obs = check_observations(observations, self.n_agents, self.obs_dim)
         if self.n_agents == 0:
             return np.zeros((0, 3), dtype=np.int64)
-        actions, _ = self.model.policy.predict(self.preprocess(obs),
-                                               deterministic=self.deterministic)
-        return np.asarray(actions, dtype=np.int64).reshape(self.n_agents, -1)
+        if self.sampling == "none":
+            actions, _ = self.model.policy.predict(self.preprocess(obs), deterministic=True)
+            return np.asarray(actions, dtype=np.int64).reshape(self.n_agents, -1)
+        import torch
+
+        if self._generator is None:
+            self.reset(None, self.n_agents)
+        with torch.no_grad():
+            dist = self.model.policy.get_distribution(torch.as_tensor(self.preprocess(obs)))
+            parts = []
+            for k, d in enumerate(dist.distribution):
+                if k == 0 or self.sampling == "all":
+                    parts.append(torch.multinomial(d.probs, 1, generator=self._generator)[:, 0])
+                else:
+                    parts.append(d.probs.argmax(dim=-1))
+        return torch.stack(parts, dim=-1).numpy().astype(np.int64)

@@ -51,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from kilo_env.training.config import TrainConfig, save_for_run
 
 ENV_NAME = "kilo_env_rllib"
@@ -65,9 +66,10 @@ __all__ = ["TrainingInterruptedRLlib", "build_algorithm_config", "train_rllib"]
 # --------------------------------------------------------------------------------- config
 def build_algorithm_config(config: TrainConfig, env_runners: int = 0, stage: int = 0):
     """The RLlib ``PPOConfig`` of a run (see the module docstring for the mapping)."""
-    from kilo_env.training.rllib_env import EpisodeMetrics, KiloRLlibEnv, obs_filter_connector
     from ray.rllib.algorithms.ppo import PPOConfig
     from ray.tune.registry import register_env
+
+    from kilo_env.training.rllib_env import EpisodeMetrics, KiloRLlibEnv, obs_filter_connector
 
     register_env(ENV_NAME, KiloRLlibEnv)
     p = config.ppo
@@ -226,10 +228,11 @@ def train_rllib(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     initialised in this process, or a new local one). Raises
     :class:`TrainingInterruptedRLlib` after checkpointing on Ctrl-C / SIGTERM."""
     import torch
-    from kilo_env.training.callbacks import WallClock
-    from kilo_env.training.checkpoint import CHECKPOINT_DIR, CONFIG_FILE, SUMMARY_FILE, write_json
     from stable_baselines3.common.logger import configure
     from tqdm import tqdm
+
+    from kilo_env.training.callbacks import WallClock
+    from kilo_env.training.checkpoint import CHECKPOINT_DIR, CONFIG_FILE, SUMMARY_FILE, write_json
 
     run_dir = Path(out_dir)
     run_dir.mkdir(parents=True, exist_ok=True)

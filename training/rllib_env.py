@@ -10,12 +10,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from kilo_env.training.config import TrainConfig
 from pettingzoo.utils import BaseParallelWrapper
 from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.connectors.env_to_module.mean_std_filter import MeanStdFilter
 from ray.rllib.env.wrappers.pettingzoo_env import ParallelPettingZooEnv
 from ray.rllib.utils.filter import MeanStdFilter as _RunningFilter
+
+from kilo_env.training.config import TrainConfig
 
 __all__ = ["EpisodeMetrics", "KiloRLlibEnv", "SharedObsFilter", "TrainingView",
            "obs_filter_connector"]

@@ -20,10 +20,10 @@ import os
 from pathlib import Path
 
 import numpy as np
-from kilo_env.baselines.policy import check_observations
-from kilo_env.training.policy import SavedPolicy, check_n_agents
 
+from kilo_env.baselines.policy import check_observations
 from kilo_env.observation import ObservationLayout
+from kilo_env.training.policy import SavedPolicy, check_n_agents
 
 __all__ = ["RLlibPolicy", "resolve_rllib_checkpoint"]
 
@@ -73,11 +73,12 @@ class RLlibPolicy(SavedPolicy):
                  horizon_s: float | None = None, deterministic: bool = True,
                  torch_threads: int | None = 1):
         import torch
+        from ray.rllib.connectors.env_to_module import EnvToModulePipeline
+        from ray.rllib.core.rl_module.rl_module import RLModule
+
         from kilo_env.training.config import TrainConfig
         from kilo_env.training.rllib_backend import MODULE_ID
         from kilo_env.training.rllib_env import SharedObsFilter
-        from ray.rllib.connectors.env_to_module import EnvToModulePipeline
-        from ray.rllib.core.rl_module.rl_module import RLModule
 
         if torch_threads is not None:
             torch.set_num_threads(int(torch_threads))

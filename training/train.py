@@ -20,6 +20,7 @@ restart their episodes at the checkpoint.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import signal
 from collections.abc import Callable, Iterator, Sequence
@@ -28,6 +29,12 @@ from typing import Any
 
 import numpy as np
 import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
+from stable_baselines3.common.logger import Logger, configure
+from stable_baselines3.common.utils import set_random_seed
+from stable_baselines3.common.vec_env import VecNormalize
+
 from kilo_env.training.callbacks import (
     CheckpointCallback,
     EpisodeMetricsCallback,
@@ -46,13 +53,8 @@ from kilo_env.training.checkpoint import (
     write_checkpoint,
     write_json,
 )
-from kilo_env.training.config import TrainConfig, save_for_run
+from kilo_env.training.config import Stage, TrainConfig, save_for_run
 from kilo_env.training.envs import make_stage_env
-from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback, CallbackList
-from stable_baselines3.common.logger import Logger, configure
-from stable_baselines3.common.utils import set_random_seed
-from stable_baselines3.common.vec_env import VecNormalize
 
 
 class TrainingInterrupted(Exception):
@@ -65,6 +67,10 @@ class TrainingInterrupted(Exception):
 
 RESUME_STREAM = 1_000_000
 """Seed stream of the torch/numpy generators of a resumed run."""
+IMITATION_STREAM = 2_000_000
+"""Seed stream of the warm start's teacher episodes."""
+IMITATION_FILE = "imitation.json"
+"""What the warm start did (settings, samples, action accuracy and losses per epoch)."""
 
 
 def _saver(run_dir: Path, model: PPO, env: VecNormalize, stage: int,
@@ -172,6 +178,8 @@ def train(config: TrainConfig, out_dir: str | Path, resume: bool = False,
                 env = make_stage_env(config, stage, stage_seed(config.seed, stage, done), env)
                 if model is None:
                     model = _new_or_resumed(config, env, state, run_dir)
+                    if state is None and config.warm_start_settings() is not None:
+                        _warm_start(config, model, env, run_dir, progress)
                 else:
                     model.set_env(env)
                 if logger is None:
@@ -208,6 +216,28 @@ def train(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     if env is not None:
         env.close()
     return run_dir / MODEL_FILE
+
+
+def _warm_start(config: TrainConfig, model: PPO, env: VecNormalize, run_dir: Path,
+                progress: bool) -> None:
+    """Imitate the teacher (``config.warm_start``) on full-length episodes of the run's env,
+    then hand the normalisation statistics to the first stage's ``env``; writes
+    ``DIR/imitation.json``."""
+    from kilo_env.training.imitation import warm_start
+
+    ws = config.warm_start_settings()
+    assert ws is not None
+    teacher_cfg = dataclasses.replace(
+        config, curriculum=[Stage(n_robots=ws["n_robots"], max_cycles=ws["max_cycles"])],
+        warm_start={})
+    teacher_env = make_stage_env(teacher_cfg, 0, stage_seed(config.seed, IMITATION_STREAM, 0))
+    result = warm_start(model, teacher_env, teacher=ws["teacher"], rounds=ws["rounds"],
+                        epochs=ws["epochs"], learning_rate=ws["learning_rate"],
+                        seed=config.seed, progress=progress)
+    env.obs_rms = teacher_env.obs_rms.copy()
+    env.ret_rms = teacher_env.ret_rms.copy()
+    teacher_env.close()
+    write_json(run_dir / IMITATION_FILE, {**ws, **result.to_dict()})
 
 
 def _logger(run_dir: Path, tensorboard: bool, start: int) -> Logger:

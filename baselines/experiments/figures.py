@@ -27,10 +27,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from kilo_env.baselines.experiments import studies as ex
-from kilo_env.baselines.experiments.sweep import add_sweep_arguments, default_workers, sweep_options
 
 from kilo_env.atomic import atomic_write
+from kilo_env.baselines.experiments import studies as ex
+from kilo_env.baselines.experiments.sweep import add_sweep_arguments, default_workers, sweep_options
 from kilo_env.checks import is_int
 from kilo_env.fields import ROI_HALF_WIDTH_M, make_field
 

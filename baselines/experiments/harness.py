@@ -17,10 +17,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from kilo_env.baselines.policy import Policy, episode_seed, run_episode
 
 import kilo_env
 from kilo_env.atomic import atomic_write
+from kilo_env.baselines.policy import Policy, episode_seed, run_episode
 from kilo_env.checks import int_at_least
 
 

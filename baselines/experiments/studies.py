@@ -26,6 +26,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
+from kilo_env.actions import Motion, Update
 from kilo_env.baselines.experiments.sweep import (
     RADIAL_BINS,
     EpisodeResult,
@@ -34,8 +36,6 @@ from kilo_env.baselines.experiments.sweep import (
     run_tasks,
 )
 from kilo_env.baselines.policy import episode_seed
-
-from kilo_env.actions import Motion, Update
 from kilo_env.checks import is_int
 from kilo_env.config import SwarmConfig
 from kilo_env.core import SwarmSim

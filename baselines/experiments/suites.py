@@ -42,9 +42,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from kilo_env.baselines.experiments.harness import Evaluation, summarise
 
 from kilo_env.atomic import atomic_path, atomic_write
+from kilo_env.baselines.experiments.harness import Evaluation, summarise
 from kilo_env.checks import int_at_least
 
 __all__ = [
@@ -303,9 +303,8 @@ def _as_spec(policy: str | PolicySpec, policy_kwargs: dict[str, Any] | None) -> 
 
 def _check_policy(p: PolicySpec, env_kwargs: dict[str, Any]) -> None:
     """Bad names, keywords or model paths fail here, not in a worker."""
-    from kilo_env.baselines import make_policy, policy_kinds
-
     import kilo_env
+    from kilo_env.baselines import make_policy, policy_kinds
 
     if ":" in p.spec:
         kind, path = p.spec.split(":", 1)

@@ -139,10 +139,9 @@ def _cached_policy(task: EpisodeTask, env: Any) -> Any:
 
 def run_task(task: EpisodeTask) -> EpisodeResult:
     """Play one episode (in whatever process this runs)."""
+    import kilo_env
     from kilo_env.baselines.paper import Phase
     from kilo_env.baselines.policy import episode_seed, run_episode
-
-    import kilo_env
     from kilo_env.metrics import radial_distribution
 
     env = kilo_env.parallel_env(**task.env_kwargs)

@@ -7,6 +7,9 @@ import copy
 
 import numpy as np
 import pytest
+
+import kilo_env
+from kilo_env.actions import Motion, Update
 from kilo_env.baselines import (
     POLICY_NAMES,
     DiffusionController,
@@ -20,9 +23,6 @@ from kilo_env.baselines import (
     run_episode,
     stack_observations,
 )
-
-import kilo_env
-from kilo_env.actions import Motion, Update
 
 VARIANTS = [
     ("paper", {}),

@@ -18,6 +18,7 @@ from __future__ import annotations
 from functools import cache
 
 import numpy as np
+
 from kilo_env.baselines.experiments import studies as ex
 from kilo_env.baselines.paper import Phase
 

@@ -10,8 +10,9 @@ import pytest
 
 pytest.importorskip("matplotlib")
 
-from kilo_env.baselines.experiments import figures  # noqa: E402
 from PIL import Image  # noqa: E402
+
+from kilo_env.baselines.experiments import figures  # noqa: E402
 
 FILES = {
     3: ["fig3_dispersion.csv", "fig3_final_network.csv", "fig3_dispersion.png"],

@@ -6,10 +6,10 @@ import csv
 import json
 
 import pytest
-from kilo_env.baselines import make_policy
-from kilo_env.baselines.experiments.harness import episode_seed, evaluate, summarise, write_results
 
 from kilo_env.atomic import atomic_write
+from kilo_env.baselines import make_policy
+from kilo_env.baselines.experiments.harness import episode_seed, evaluate, summarise, write_results
 from kilo_env.cli import main
 from kilo_env.measure import METRIC_KEYS
 

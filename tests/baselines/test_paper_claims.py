@@ -20,14 +20,14 @@ from __future__ import annotations
 from functools import cache
 
 import numpy as np
+
+import kilo_env
 from kilo_env.baselines import (
     DiffusionController,
     IndividualController,
     PaperController,
     run_episode,
 )
-
-import kilo_env
 
 N = 40
 SEEDS = (0, 1, 2)

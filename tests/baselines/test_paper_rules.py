@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from kilo_env.baselines import PaperController, PaperParams, Phase, Signal
-from kilo_env.baselines.motion import CBPT, CBPTParams
 
 from kilo_env.actions import Motion, Update
+from kilo_env.baselines import PaperController, PaperParams, Phase, Signal
+from kilo_env.baselines.motion import CBPT, CBPTParams
 
 M, U, S = 0, 1, 2  # action columns
 D, W, SH = int(Signal.DISPERSING), int(Signal.WAITING), int(Signal.SHARING)

@@ -9,12 +9,12 @@ import json
 
 import numpy as np
 import pytest
-from kilo_env.baselines import ConstantLevelController, make_policy, run_episode
-from kilo_env.baselines.experiments import suites as S
-from kilo_env.baselines.experiments.sweep import EpisodeTask, encode
 
 import kilo_env
 from kilo_env.actions import Motion, Update
+from kilo_env.baselines import ConstantLevelController, make_policy, run_episode
+from kilo_env.baselines.experiments import suites as S
+from kilo_env.baselines.experiments.sweep import EpisodeTask, encode
 from kilo_env.cli import main
 from kilo_env.fields import (
     LIGHT_MAX,

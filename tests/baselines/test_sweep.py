@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+
 from kilo_env.baselines import make_policy
 from kilo_env.baselines.experiments import studies as ex
 from kilo_env.baselines.experiments.harness import evaluate

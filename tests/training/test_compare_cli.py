@@ -7,7 +7,6 @@ import json
 
 from kilo_env.training.cli import add_compare_arguments, run_compare
 from kilo_env.training.train import train
-
 from tests.training.conftest import tiny_config
 
 

@@ -14,6 +14,7 @@ import pytest
 ray = pytest.importorskip("ray")
 pytest.importorskip("ray.rllib")
 
+import kilo_env  # noqa: E402
 from kilo_env.baselines import make_policy  # noqa: E402
 from kilo_env.baselines.experiments.harness import evaluate  # noqa: E402
 from kilo_env.training.cli import (  # noqa: E402
@@ -22,8 +23,6 @@ from kilo_env.training.cli import (  # noqa: E402
     run_rllib_train,
 )
 from kilo_env.training.config import PPOSettings, Stage, TrainConfig  # noqa: E402
-
-import kilo_env  # noqa: E402
 
 ENV = {"n_robots": 4, "max_cycles": 10}
 

@@ -8,9 +8,10 @@ import pytest
 
 pytest.importorskip("supersuit")
 
-from kilo_env.training.supersuit_compat import supersuit_path, supersuit_vec_env  # noqa: E402
 from stable_baselines3 import PPO  # noqa: E402
 from stable_baselines3.common.vec_env import VecMonitor  # noqa: E402
+
+from kilo_env.training.supersuit_compat import supersuit_path, supersuit_vec_env  # noqa: E402
 
 ENV = {"n_robots": 5, "max_cycles": 6}
 

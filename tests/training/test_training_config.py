@@ -6,11 +6,11 @@ import argparse
 
 import numpy as np
 import pytest
+
 from kilo_env.training.cli import add_train_arguments, config_from_args
 from kilo_env.training.config import Stage, TrainConfig
 from kilo_env.training.envs import make_stage_env, transform_observations
 from kilo_env.training.recipe import recipe
-
 from tests.training.conftest import tiny_config
 
 

@@ -13,14 +13,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from stable_baselines3 import PPO
+from stable_baselines3.common.callbacks import BaseCallback
+
 from kilo_env.baselines import make_policy
 from kilo_env.baselines.experiments.harness import evaluate
 from kilo_env.training.checkpoint import read_checkpoint
 from kilo_env.training.config import TrainConfig
 from kilo_env.training.train import TrainingInterrupted, train
-from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
-
 from tests.training.conftest import tiny_config
 
 ENV = {"n_robots": 10, "field": "radial", "max_cycles": 12}

@@ -1,0 +1,59 @@
+"""The warm start: a tiny real run on random fields imitates the paper's controller first."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from kilo_env.training.config import TrainConfig
+from kilo_env.training.envs import make_stage_env
+from kilo_env.training.imitation import collect
+from kilo_env.training.train import IMITATION_FILE, train
+from tests.training.conftest import tiny_config
+
+
+def test_tiny_run_on_random_fields_with_a_warm_start(tmp_path):
+    config = tiny_config(env={"field": "random", "reward": "local"}, clock="absolute",
+                         warm_start={"rounds": 1, "epochs": 3, "max_cycles": 30,
+                                     "n_robots": 10})
+    train(config, tmp_path, progress=False)
+    report = json.loads((tmp_path / IMITATION_FILE).read_text())
+    assert report["teacher"] == "paper" and report["samples"] == 30 * 20
+    assert len(report["accuracy"]) == 3
+    assert report["policy_loss"][-1] < report["policy_loss"][0]  # it learns the teacher
+    assert TrainConfig.load(tmp_path / "config.json").warm_start == config.warm_start
+
+
+def test_collect_records_the_teachers_actions_on_the_policys_view():
+    from kilo_env.baselines import make_policy
+    from kilo_env.vec_env import KiloVecEnv
+
+    config = tiny_config(env={"field": "random", "reward": "local"}, clock="absolute")
+    env = make_stage_env(config, 1, seed=3)
+    data = collect(env, "paper", rounds=1, seed=4)
+    assert data.obs.shape == (8, 20, 75) and data.actions.shape == (8, 20, 3)
+    assert data.dones[-1].all() and not data.dones[:-1].any()
+    # the same teacher on the same seeded env picks the same actions
+    base = KiloVecEnv(n_swarms=2, n_robots=10, max_cycles=8, field="random", reward="local")
+    base.seed(4)
+    raw = base.reset()
+    teacher = make_policy("paper", env=_View(base))
+    teacher.reset(int(np.random.SeedSequence([4, 0]).generate_state(1)[0]), 20)
+    assert np.array_equal(teacher.act(raw), data.actions[0])
+
+
+class _View:
+    def __init__(self, base):
+        self.layout, self.config, self.horizon_s = base.layout, base.config, base.horizon_s
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"teacher": "ppo:x"}, "teacher"), ({"rounds": 0}, "rounds"), ({"epochs": 1.5}, "epochs"),
+    ({"learning_rate": -1.0}, "learning_rate"), ({"nope": 1}, "unknown"),
+    ({"n_robots": 7}, "divide"),
+])
+def test_bad_warm_start_settings(bad, match):
+    with pytest.raises(ValueError, match=match):
+        tiny_config(warm_start=bad)
