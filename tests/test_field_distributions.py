@@ -319,8 +319,10 @@ def test_held_out_fields_are_outside_the_training_support():
     assert held["bright"].field.z_gt() > z_hi
     (step,) = held["step"].field.components
     assert step.kind == "ramp" and step.width_m < ramp.width_range_m[0]
-    (spike,) = held["spike"].field.components
-    assert spike.kind == "gaussian" and spike.sigma_m < gauss.sigma_range_m[0]
+    slope, spike = held["spike"].field.components  # a ramp with a gaussian: no training kind
+    assert slope.kind == "ramp" and spike.kind == "gaussian"
+    assert spike.sigma_m < gauss.sigma_range_m[0]
+    assert slope.width_m > ramp.width_range_m[1]  # wider than any training ramp: gentle
     tilt = held["tilt"].field
     assert tilt.background < TRAIN.background_range[0] and tilt.gain > TRAIN.gain_range[1]
     (plane,) = tilt.components
@@ -334,7 +336,11 @@ def test_held_out_fields_are_outside_the_training_support():
     assert max(map(abs, ramp.offset_range_m)) + ramp.width_range_m[1] / 2 < A
     assert not isinstance(held["image"].field, LightModel)
     for h in held.values():  # fields work in a batch and have a finite ground truth
-        assert 0.0 <= h.field.z_gt() <= LIGHT_MAX and h.field.variance() > 0.0
+        assert 0.0 <= h.field.z_gt() <= LIGHT_MAX and h.field.variance() > 15.0**2
+    # the levels spread over the range: memorising one level fits at most two fields
+    z = np.array([h.field.z_gt() for h in held.values()])
+    assert all(np.sum(np.abs(z - level) < 60.0) <= 2 for level in np.arange(0.0, 1024.0, 5.0))
+    assert z.min() < 100.0 and z.max() > 1000.0, z
     batch = FieldBatch([h.field for h in held.values()])
     pos = np.random.default_rng(12).uniform(-A, A, size=(len(held), 10, 2))
     got = batch.values(pos)

@@ -210,7 +210,7 @@ def _test() -> Suite:
 
     fields = tuple(SuiteField(h.name, field_to_dict(h.field), h.reason, i)
                    for i, h in enumerate(held_out_fields()))
-    return Suite("test", 1, fields,
+    return Suite("test", 2, fields,
                  description="held-out fields the training distribution never produces")
 
 

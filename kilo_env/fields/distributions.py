@@ -23,7 +23,11 @@ above 650-750, and stays within 120..900).
 
 :func:`held_out_fields` returns ten fixed test fields the training distribution never produces
 (ring, stripes, checker, two crossing ridges, a dark and a bright field, a 1 cm step, a narrow
-spike, a plane tilted beyond the training levels, an image), each with the reason.
+spike on a gentle slope, a plane tilted beyond the training levels, an image), each with the
+reason. Their levels spread over the range, so that memorising one light level fits at most two
+of them: z_gt dark 52.6, spike 177.5, tilt 250.0, ring 311.3, checker 380.4, image 464.7,
+crossing_ridges 559.4, stripes 645.3, step 719.5, bright 1014.9 (tested: at most two fields
+within 60 of any level, every ROI standard deviation > 15: bright, mostly clipped, 17.7).
 """
 
 from __future__ import annotations
@@ -401,16 +405,16 @@ def held_out_fields() -> list[HeldOutField]:
             name="ring", quad_panels=HELD_OUT_QUAD_PANELS),
             "an annulus (ring component): training draws cones, ridges, ramps, gaussians only"),
         HeldOutField("stripes", LightModel(
-            components=(Stripes(0.4, 0.0, 0.25, 1.0),), background=100.0, gain=800.0,
+            components=(Stripes(0.4, 0.0, 0.25, 1.0),), background=260.0, gain=760.0,
             name="stripes", quad_panels=HELD_OUT_QUAD_PANELS),
             "periodic triangular stripes (stripes component), not a training kind"),
         HeldOutField("checker", LightModel(
-            components=(Checker(0.3, 0.05, 0.3, 1.0),), background=50.0, gain=900.0,
+            components=(Checker(0.3, 0.05, 0.3, 1.0),), background=30.0, gain=700.0,
             name="checker", quad_panels=HELD_OUT_QUAD_PANELS),
             "a soft checkerboard (checker component), not a training kind"),
         HeldOutField("crossing_ridges", LightModel(
             components=(Ridge(0.5, 0.05, 0.25, 1.0), Ridge(0.5 + math.pi / 2, -0.1, 0.25, 1.0)),
-            background=80.0, gain=700.0, name="crossing_ridges",
+            background=140.0, gain=700.0, name="crossing_ridges",
             quad_panels=HELD_OUT_QUAD_PANELS),
             "two ridges crossing: the ridge family draws exactly one ridge, and only the "
             "gaussian family has several components"),
@@ -423,15 +427,17 @@ def held_out_fields() -> list[HeldOutField]:
             name="bright", quad_panels=HELD_OUT_QUAD_PANELS),
             f"very bright: z_gt > {hi:g}, the training z_gt range's high end"),
         HeldOutField("step", LightModel(
-            components=(Ramp(0.3, 0.05, 0.01, 1.0),), background=150.0, gain=700.0,
+            components=(Ramp(0.3, 0.05, 0.01, 1.0),), background=340.0, gain=680.0,
             name="step", quad_panels=HELD_OUT_QUAD_PANELS),
             "a sharp edge: a ramp 1 cm wide, training ramps are >= 20 cm wide"),
         HeldOutField("spike", LightModel(
-            components=(Gaussian((0.15, 0.2), 0.02, 1.0),), background=200.0, gain=823.0,
-            name="spike", quad_panels=HELD_OUT_QUAD_PANELS),
-            "a narrow spike (sigma 2 cm, training sigmas >= 8 cm) on a flat background"),
+            components=(Ramp(-0.6, 0.0, 3.0, 0.35), Gaussian((0.15, 0.2), 0.02, 0.8)),
+            background=0.0, gain=1000.0, name="spike", quad_panels=HELD_OUT_QUAD_PANELS),
+            "a narrow spike (sigma 2 cm, training sigmas >= 8 cm) on a gentle dark slope "
+            "across the whole ROI: a ramp with a gaussian, while training ramps come alone "
+            "and training gaussians only with gaussians"),
         HeldOutField("tilt", LightModel(
-            components=(Ramp(2.2, 0.0, 3.0, 1.0),), background=-300.0, gain=1600.0,
+            components=(Ramp(2.2, 0.0, 3.0, 1.0),), background=-300.0, gain=1100.0,
             name="tilt", quad_panels=HELD_OUT_QUAD_PANELS),
             "a plane tilted across the whole ROI (no plateau inside it; every training ramp "
             "has both plateaus inside) with background < 0 and gain > 1023, outside the "
