@@ -375,6 +375,7 @@ def bench_training(total_rollouts: int = 3) -> dict[str, Any] | None:
     cfg = recipe()
     cfg.total_steps = cfg.n_slots * cfg.ppo.n_steps * total_rollouts
     cfg.checkpoint_every = cfg.total_steps * 10
+    cfg.warm_start = {}  # PPO rollouts only: the row measures the env share of PPO
     spent = {"env": 0.0, "calls": 0}
     orig_step, orig_reset = KiloVecEnv.step_wait, KiloVecEnv.reset
 
