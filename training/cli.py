@@ -88,6 +88,8 @@ def config_from_args(args: argparse.Namespace):
         for stage in stages[:-1]:
             stage["n_robots"] = min(stage["n_robots"], args.robots)
         stages[-1]["n_robots"] = args.robots
+        if data["warm_start"]:  # the teacher's episodes are the final swarm size too
+            data["warm_start"] = {**data["warm_start"], "n_robots": args.robots}
         data["n_slots"] = _slots_for([s["n_robots"] for s in stages], data["n_slots"])
     return TrainConfig.from_dict(data)
 

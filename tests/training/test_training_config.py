@@ -57,12 +57,13 @@ def test_stage_bounds_split_the_steps_by_fraction():
 
 def test_recipe_is_valid_and_cli_flags_override_it(tmp_path):
     base = recipe()
-    assert base.curriculum[-1].n_robots == 40 and base.env["field"] == "radial"
+    assert base.curriculum[-1].n_robots == 40 and base.env["field"] == "random"
+    assert base.warm_start_settings()["teacher"] == "paper" and base.deploy_sampling == "motion"
     cfg = config_from_args(parse("--out", str(tmp_path), "--robots", "25", "--field", "ramp",
                                  "--total-steps", "1000", "--seed", "7"))
     assert cfg.curriculum[-1].n_robots == 25 and cfg.env["field"] == "ramp"
     assert all(s.n_robots <= 25 for s in cfg.curriculum)
-    assert cfg.n_slots % 25 == 0 and cfg.n_slots % 20 == 0
+    assert cfg.n_slots % 25 == 0 and cfg.warm_start["n_robots"] == 25
     assert (cfg.total_steps, cfg.seed) == (1000, 7)
     tiny_config().save(tmp_path / "file.json")
     cfg = config_from_args(parse("--out", str(tmp_path), "--config", str(tmp_path / "file.json"),
