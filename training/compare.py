@@ -18,6 +18,7 @@ every policy plays the suite's fixed episodes
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 import re
@@ -211,4 +212,60 @@ def run_suite_compare(suites: Sequence[str], t_sw: int = 80, ppo: Sequence[str] 
                          progress=progress)
     for by_policy in results.values():
         write_suite_outputs(by_policy, out_dir)
+    runs = {f"ppo({Path(p).name or p})": Path(p) for p in ppo if Path(p).is_dir()}
+    if runs:
+        plot_training_curves(runs, Path(out_dir) / "training_curves.png")
     return results
+
+
+CURVE_PANELS = (("episode/spatial_accuracy_error_norm", "E_A (positions) / Var"),
+                ("episode/accuracy_error_norm", "E_A (estimates) / Var"),
+                ("episode/giant_component", "robots in giant component"))
+"""``(progress.csv column, title)`` of :func:`plot_training_curves`."""
+
+
+def read_progress(run_dir: Path) -> dict[str, np.ndarray]:
+    """The logged columns of a run's ``tb/progress.csv`` as float arrays (NaN where a row
+    has no value), with ``time/total_timesteps``; empty without the file."""
+    path = Path(run_dir) / "tb" / "progress.csv"
+    if not path.is_file():
+        return {}
+    with open(path, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    keys = rows[0].keys() if rows else []
+    return {k: np.array([float(r[k]) if r.get(k) not in (None, "") else np.nan for r in rows])
+            for k in keys}
+
+
+def plot_training_curves(runs: dict[str, Path], path: Path) -> Path | None:
+    """The episode metrics logged during training (final step of every finished training
+    episode, mean over the swarms that finished) against agent-steps, one line per run;
+    None when no run has a ``tb/progress.csv`` or matplotlib is missing."""
+    data = {name: read_progress(d) for name, d in runs.items()}
+    data = {name: d for name, d in data.items() if "time/total_timesteps" in d}
+    if not data:
+        return None
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    fig, axes = plt.subplots(1, len(CURVE_PANELS), figsize=(4.2 * len(CURVE_PANELS), 3.6))
+    for name, d in data.items():
+        x = d["time/total_timesteps"]
+        for ax, (key, _) in zip(axes, CURVE_PANELS, strict=True):
+            if key in d:
+                keep = ~np.isnan(d[key])
+                ax.plot(x[keep] / 1e6, d[key][keep], marker=".", label=name)
+    for ax, (_, title) in zip(axes, CURVE_PANELS, strict=True):
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("PPO agent-steps [M] (training fields)")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=90)
+    plt.close(fig)
+    return path
