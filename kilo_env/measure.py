@@ -1,4 +1,4 @@
-"""The paper's metrics (SPEC section 4) of one swarm of a :class:`SwarmSim`, from its true state."""
+"""The paper's metrics of one swarm of a :class:`SwarmSim`, from its true state."""
 
 from __future__ import annotations
 

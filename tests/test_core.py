@@ -1,4 +1,4 @@
-"""Physics tests of kilo_env.core.SwarmSim against SPEC.md sections 1-2 and REFERENCE.md.
+"""Physics tests of kilo_env.core.SwarmSim against the model and the facts of docs/SOURCES.md.
 
 Every number checked here is a real measurement of the simulation (no mocks): speeds, turn
 rates, contact distances, communication range, distance noise, message loss, the estimate
@@ -112,7 +112,7 @@ def test_forward_speed_exact_without_noise():
         np.testing.assert_allclose(step[..., 0], 0.01 * np.cos(h0), atol=1e-12)
         np.testing.assert_allclose(step[..., 1], 0.01 * np.sin(h0), atol=1e-12)
         np.testing.assert_allclose(wrap(sim.heading - h0), 0.0, atol=1e-12)
-    assert sim.config.forward_speed_mps == pytest.approx(0.01)  # REFERENCE: ~1 cm/s
+    assert sim.config.forward_speed_mps == pytest.approx(0.01)  # docs/SOURCES.md: ~1 cm/s
 
 
 def test_forward_speed_with_default_noise_is_about_1_cm_per_s():
@@ -268,7 +268,7 @@ def test_distance_noise_statistics():
     assert errors.size == 20000
     assert abs(errors.mean()) < 0.07  # 5 standard errors of the mean
     assert errors.std() == pytest.approx(sim.config.distance_noise_mm, rel=0.03)
-    assert sim.config.distance_noise_mm == pytest.approx(2.0)  # REFERENCE: +-2 mm
+    assert sim.config.distance_noise_mm == pytest.approx(2.0)  # docs/SOURCES.md: +-2 mm
 
 
 def test_distance_never_below_touching():
