@@ -161,17 +161,24 @@ class ObservationLayout:
         """Offset of every neighbour slot within a neighbour block."""
         return _offsets(self, NEIGHBOUR_SLOTS)
 
-    @property
+    @cached_property
     def own_size(self) -> int:
         return sum(self.slot_size(s) for s in OWN_SLOTS)
 
-    @property
+    @cached_property
     def neighbour_size(self) -> int:
         return sum(self.slot_size(s) for s in NEIGHBOUR_SLOTS)
 
-    @property
+    @cached_property
     def size(self) -> int:
         return self.own_size + self.max_neighbours * self.neighbour_size
+
+    @cached_property
+    def kernel_offsets(self) -> np.ndarray:
+        """The offsets the numba kernel writes at (its slots, then the two block sizes)."""
+        own, nbo = self.own_offsets, self.neighbour_offsets
+        return np.array([own[s] for s in _KERNEL_OWN] + [nbo[s] for s in _KERNEL_NEIGHBOUR]
+                        + [self.own_size, self.neighbour_size], dtype=np.int64)
 
     def names(self) -> list[str]:
         """A name for every slot, e.g. ``"nb2_distance"``."""
@@ -215,9 +222,7 @@ def build_observations(sim: SwarmSim, layout: ObservationLayout, horizon_s: floa
     inputs = ObsInputs(sim, horizon_s, k)
     if sim.backend == "numba":
         out = np.empty((b, n, layout.size), dtype=np.float32)
-        own, nbo = layout.own_offsets, layout.neighbour_offsets
-        offs = np.array([own[s] for s in _KERNEL_OWN] + [nbo[s] for s in _KERNEL_NEIGHBOUR]
-                        + [layout.own_size, layout.neighbour_size], dtype=np.int64)
+        offs = layout.kernel_offsets
         clock = np.minimum(sim.time_s / horizon_s, 1.0)
         args = (out, sim.light, sim.light_prev, sim.estimate, clock, sim.heard_count,
                 sim.last_action, sim.nb_mask, sim.nb_dist_mm, sim.nb_estimate, sim.nb_signal,

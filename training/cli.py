@@ -262,6 +262,8 @@ def run_suite_compare(args: argparse.Namespace) -> int:
         print()
         print(format_suite_tables(by_policy))
         print(f"wrote {args.out / f'suite_{name}.json'}, {args.out / f'suite_{name}.png'}")
+    if (args.out / "training_curves.png").is_file() and args.ppo:
+        print(f"wrote {args.out / 'training_curves.png'} (the PPO runs' training curves)")
     return 0
 
 

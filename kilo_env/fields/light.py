@@ -668,6 +668,7 @@ class FieldBatch:
         self._shared = all(f is first for f in self._fields)
         self._is_model = np.array([isinstance(f, LightModel) for f in self._fields])
         self._tv = np.array([f.time_varying for f in self._fields])
+        self._any_tv = bool(self._tv.any())
 
     def _rows(self, swarms: Any) -> np.ndarray:
         if swarms is None:
@@ -689,6 +690,9 @@ class FieldBatch:
     def values(self, pos: np.ndarray, t_s: Any = 0.0, swarms: Any = None) -> np.ndarray:
         """Light at ``pos (k, N, 2)`` [m] of swarms ``swarms`` (default all, ``k = B``) at
         times ``t_s`` (scalar or ``(k,)``) [s] -> ``(k, N)`` float64."""
+        if swarms is None and self._shared and not self._any_tv and type(pos) is np.ndarray:
+            if pos.ndim == 3 and pos.shape[0] == len(self._fields) and pos.shape[2] == 2:
+                return np.asarray(self._fields[0](pos), dtype=np.float64)  # the hot path
         rows = self._rows(swarms)
         pos = np.asarray(pos, dtype=np.float64)
         k = len(rows)
@@ -726,6 +730,8 @@ class FieldBatch:
         return self.values(pos, t_s, swarms)
 
     def _stats(self, t_s: Any, swarms: Any, which: int) -> np.ndarray:
+        if swarms is None and not self._any_tv:  # the hot path: cached per field
+            return (self._z if which == 0 else self._var).copy()
         rows = self._rows(swarms)
         base = self._z if which == 0 else self._var
         out = base[rows].copy()
