@@ -107,6 +107,17 @@ _KERNEL_TERMS = ("accuracy", "trueness", "precision", "spatial_accuracy", "spati
 _KERNEL_INDEX = {name: k for k, name in enumerate(_KERNEL_TERMS)}
 
 
+def swarm_values(shares: Mapping[str, np.ndarray]) -> np.ndarray:
+    """Every term's swarm value ``(B, T)`` (the shares summed over the robots), in
+    ``REWARD_TERMS`` order; one reduction when the shares are rows of the kernel's array."""
+    base = shares[REWARD_TERMS[0]].base
+    if (base is not None and _KERNEL_TERMS == REWARD_TERMS and base.ndim == 3
+            and base.shape[0] == len(REWARD_TERMS)
+            and all(shares[t].base is base for t in REWARD_TERMS)):
+        return base.sum(axis=-1).T
+    return np.stack([shares[t] for t in REWARD_TERMS]).sum(axis=-1).T
+
+
 def term_table() -> str:
     """The reST table of :data:`REWARD_TERM_SPECS` (name, doc), as in the module docstring."""
     w = max(len(t.name) for t in REWARD_TERM_SPECS)

@@ -33,7 +33,7 @@ from kilo_env.env_config import EnvConfig
 from kilo_env.fields import LIGHT_MAX
 from kilo_env.measure import swarm_metrics
 from kilo_env.observation import ObservationLayout, build_observations
-from kilo_env.reward import REWARD_TERMS, combine, reward_shares
+from kilo_env.reward import REWARD_TERMS, combine, reward_shares, swarm_values
 
 __all__ = ["StepResult", "Task"]
 
@@ -120,7 +120,7 @@ class Task:
             rewards = np.repeat(swarm_reward[:, None], self.n_robots, axis=1)
         else:
             rewards = per_robot
-        terms = np.stack([shares[t] for t in REWARD_TERMS]).sum(axis=-1).T
+        terms = swarm_values(shares)
         self.term_sums += terms
         return StepResult(self.observations(), rewards, swarm_reward, terms,
                           self.sim.steps >= self.max_cycles, shares)
