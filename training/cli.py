@@ -100,13 +100,20 @@ def _slots_for(sizes: Sequence[int], wanted: int) -> int:
     return step * max(1, math.ceil(wanted / step))
 
 
+def _config_or_none(args: argparse.Namespace):
+    """``config_from_args(args)``, or None after printing the error."""
+    try:
+        return config_from_args(args)
+    except (ValueError, TypeError, OSError) as err:
+        print(f"kilo-env train: error: {err}", file=sys.stderr)
+        return None
+
+
 def run_train(args: argparse.Namespace) -> int:
     from kilo_env.training.train import TrainingInterrupted, train
 
-    try:
-        config = config_from_args(args)
-    except (ValueError, TypeError, OSError) as err:
-        print(f"kilo-env train: error: {err}", file=sys.stderr)
+    config = _config_or_none(args)
+    if config is None:
         return 2
     return run_training(
         lambda: train(config, args.out, resume=args.resume, progress=not args.no_progress),
@@ -162,10 +169,8 @@ def run_rllib_train(args: argparse.Namespace) -> int:
     except ValueError as err:
         print(f"kilo-env train: error: {err}", file=sys.stderr)
         return 2
-    try:
-        config = config_from_args(args)
-    except (ValueError, TypeError, OSError) as err:
-        print(f"kilo-env train: error: {err}", file=sys.stderr)
+    config = _config_or_none(args)
+    if config is None:
         return 2
     return run_training(
         lambda: train_rllib(config, args.out, resume=args.resume, progress=not args.no_progress,

@@ -174,6 +174,13 @@ def plot_error_curves(results: dict[str, Evaluation], path: Path) -> Path | None
         ax.grid(alpha=0.3)
         if key != "giant_component":
             ax.set_yscale("symlog", linthresh=1e-2)
+    return _save(fig, axes, path)
+
+
+def _save(fig, axes, path: Path) -> Path:
+    """Legend on the first panel, tight layout, an atomic PNG write; closes ``fig``."""
+    import matplotlib.pyplot as plt
+
     axes[0].legend(fontsize=7)
     fig.tight_layout()
     with atomic_path(path) as tmp:
@@ -263,9 +270,4 @@ def plot_training_curves(runs: dict[str, Path], path: Path) -> Path | None:
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("PPO agent-steps [M] (training fields)")
         ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=90)
-    plt.close(fig)
-    return path
+    return _save(fig, axes, path)
