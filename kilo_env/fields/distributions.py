@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import json
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
@@ -78,7 +79,7 @@ def _range(owner: str, name: str, value: Any, *, low: float = -math.inf,
     return (int(lo), int(hi)) if integer else (float(lo), float(hi))
 
 
-class _Family:
+class _Family(ABC):
     """Base of the shape families: frozen dataclasses of parameter ranges."""
 
     type: ClassVar[str]
@@ -91,8 +92,9 @@ class _Family:
             object.__setattr__(self, f.name, _range(owner, f.name, getattr(self, f.name),
                                                     **opts))
 
+    @abstractmethod
     def sample(self, rng: np.random.Generator) -> tuple[Component, ...]:
-        raise NotImplementedError
+        """The components of one draw."""
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"type": self.type}

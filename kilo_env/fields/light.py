@@ -45,6 +45,7 @@ relative error is <= 1.3e-6 (mean) and 1.2e-5 (variance) over 40 training draws 
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, fields
 from typing import Any, ClassVar
@@ -101,15 +102,15 @@ def _point(owner: str, name: str, value: Any) -> tuple[float, float]:
     return (_finite(owner, name, x), _finite(owner, name, y))
 
 
-class Component:
+class Component(ABC):
     """Base of the light-model components (frozen dataclasses)."""
 
     kind: ClassVar[str]
     code: ClassVar[int]
 
+    @abstractmethod
     def packed(self) -> tuple[float, ...]:
         """The five packed parameters of the kernel."""
-        raise NotImplementedError
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"type": self.kind}
