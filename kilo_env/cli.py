@@ -14,11 +14,7 @@ import numpy as np
 from kilo_env.atomic import atomic_write
 from kilo_env.baselines import POLICY_NAMES as POLICIES
 from kilo_env.checks import positive_int
-from kilo_env.fields import FIELD_NAMES
-
-FIELD_CHOICES = (*FIELD_NAMES, "random")
-"""``--field`` values: the fixed presets, or ``random``: a new field from the training
-distribution at every reset."""
+from kilo_env.config import FIELD_CHOICES
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -21,6 +21,7 @@ from kilo_env.checks import number_above as _number_above
 from kilo_env.checks import number_at_least as _number_at_least
 from kilo_env.checks import number_in as _number_in
 from kilo_env.fields import (
+    FIELD_NAMES,
     Field,
     FieldDistribution,
     field_distribution,
@@ -139,6 +140,8 @@ def field_of(value: Any) -> Field:
 RANDOM_FIELD = "random"
 """``field="random"`` draws every swarm a new field from the ``train`` distribution at each
 reset; ``"random:NAME"`` from the distribution preset ``NAME``."""
+FIELD_CHOICES = (*FIELD_NAMES, RANDOM_FIELD)
+"""The ``--field`` values of the commands: the fixed presets, or a new random field per reset."""
 
 
 def _field_or_error(value: Any) -> Field | FieldDistribution:

@@ -147,16 +147,8 @@ MODE_NODIST = 2
 
 
 @njit(cache=True)
-def _grow_int(a, need):
-    if need <= a.shape[0]:
-        return a
-    b = np.empty(max(need, 2 * a.shape[0]), a.dtype)
-    b[: a.shape[0]] = a
-    return b
-
-
-@njit(cache=True)
-def _grow_float(a, need):
+def _grow(a, need):
+    """``a`` with room for ``need`` entries (doubling), its contents kept; any dtype."""
     if need <= a.shape[0]:
         return a
     b = np.empty(max(need, 2 * a.shape[0]), a.dtype)
@@ -280,10 +272,10 @@ def pairs_one(p, radius, mode, brute_max, offset, oi, oj, od, cnt, cell_of, orde
                 dy = yi - ys[j]
                 d2b[j] = dx * dx + dy * dy
             if cnt + n - i > oi.shape[0]:
-                oi = _grow_int(oi, cnt + n - i)
-                oj = _grow_int(oj, cnt + n - i)
+                oi = _grow(oi, cnt + n - i)
+                oj = _grow(oj, cnt + n - i)
                 if mode != MODE_NODIST:
-                    od = _grow_float(od, cnt + n - i)
+                    od = _grow(od, cnt + n - i)
             if mode == MODE_HYPOT:
                 for j in range(i + 1, n):
                     d2 = d2b[j]
@@ -330,8 +322,8 @@ def pairs_one(p, radius, mode, brute_max, offset, oi, oj, od, cnt, cell_of, orde
             lo = start[ax * gy + y_lo]
             hi = start[ax * gy + y_hi + 1]
             if m + hi - lo > tmp_j.shape[0]:
-                tmp_j = _grow_int(tmp_j, m + hi - lo)
-                tmp_d = _grow_float(tmp_d, m + hi - lo)
+                tmp_j = _grow(tmp_j, m + hi - lo)
+                tmp_d = _grow(tmp_d, m + hi - lo)
             for q in range(lo, hi):  # branch-free: keep q, count it only if j > i and near
                 dx = xi - xs[q]
                 dy = yi - ys[q]
@@ -356,10 +348,10 @@ def pairs_one(p, radius, mode, brute_max, offset, oi, oj, od, cnt, cell_of, orde
         m = kept
         if m:
             if cnt + m > oi.shape[0]:
-                oi = _grow_int(oi, cnt + m)
-                oj = _grow_int(oj, cnt + m)
+                oi = _grow(oi, cnt + m)
+                oj = _grow(oj, cnt + m)
                 if mode != MODE_NODIST:
-                    od = _grow_float(od, cnt + m)
+                    od = _grow(od, cnt + m)
             for q in range(m):
                 oi[cnt + q] = offset + i
                 oj[cnt + q] = offset + tmp_j[q]

@@ -18,11 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from kilo_env.checks import int_at_least, positive_int
-from kilo_env.fields import FIELD_NAMES
-
-FIELD_CHOICES = (*FIELD_NAMES, "random")
-"""``--field`` values: the fixed presets, or ``random``: a new field from the training
-distribution at every reset."""
+from kilo_env.config import FIELD_CHOICES
 
 
 # ---------------------------------------------------------------------------------- train
