@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from enum import IntEnum
 
+from kilo_env.backend import njit
+
 
 class Motion(IntEnum):
     """Kilobot motion primitives: both legs, the right leg only (pivot left), the left only."""
@@ -43,3 +45,17 @@ class Update(IntEnum):
 
 N_MOTIONS = len(Motion)
 N_UPDATES = len(Update)
+
+
+@njit(cache=True)
+def in_range_kernel(a, nvec):
+    """Whether every action ``a`` ``(B, N, 3)`` int64 satisfies ``0 <= a[..., k] < nvec[k]``
+    (the compiled form of ``a.min() >= 0 and (a < nvec).all()``)."""
+    b, n, m = a.shape
+    for s in range(b):
+        for i in range(n):
+            for k in range(m):
+                x = a[s, i, k]
+                if x < 0 or x >= nvec[k]:
+                    return False
+    return True

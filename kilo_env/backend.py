@@ -144,6 +144,17 @@ def chunk_bounds(b, chunks):
     return bounds
 
 
+def plain(x):
+    """``x`` with every (nested) NamedTuple turned into a plain tuple.
+
+    The kernels take their named structures as plain tuples and rebuild the names inside:
+    numba types plain tuples of arrays and scalars in its compiled fast path, but a NamedTuple
+    argument through Python on every call (several microseconds per call and structure)."""
+    if isinstance(x, tuple):
+        return tuple(plain(v) for v in x)
+    return x
+
+
 _pool: ThreadPoolExecutor | None = None
 _pool_size = 0
 

@@ -221,13 +221,36 @@ def _index_candidates(p, ncand, ints, floats):
     return ncand, ints, floats
 
 
+@njit(cache=True)
+def _moved_within(p, q, slack2):
+    """Whether every robot of ``p`` is within ``sqrt(slack2)`` of its position in ``q``."""
+    for k in range(p.shape[0]):
+        dx = p[k, 0] - q[k, 0]
+        dy = p[k, 1] - q[k, 1]
+        if dx * dx + dy * dy > slack2:
+            return False
+    return True
+
+
+@njit(cache=True)
+def no_seed():
+    """The ``seed`` of :func:`resolve_one` that never seeds (every rebuild searches)."""
+    empty = np.empty(0, np.int64)
+    return (empty, empty, 0, 0, 0, np.empty((0, 2)), -1.0)
+
+
 @njit(cache=True, inline="always")
-def resolve_one(p, prm, ncand, built, stamp, ints, floats, stats):
+def resolve_one(p, prm, ncand, built, stamp, ints, floats, stats, seed):
     """Contact passes of one swarm ``p`` ``(N, 2)``, in place (see :func:`resolve_contacts`).
 
     ``ncand, built`` and the candidate list in ``ints`` persist between calls for one swarm
     (``built=False`` for a new swarm); ``stamp`` is a pass counter that only grows. Returns
     ``(ncand, built, stamp, ints, floats)``.
+
+    ``seed = (li, lj, lo, hi, base, q, slack2)``: the swarm's links ``lo .. hi - 1`` found
+    at positions ``q`` (see :func:`seed_candidates`), a superset of the candidates while every
+    robot is within ``sqrt(slack2)`` of ``q``; a rebuild then filters them instead of
+    searching (the same list). ``slack2 < 0``: always search (:func:`no_seed`).
 
     Exactly the numpy passes: a pass pushes every overlapping pair, in ``(i, j)`` order. After
     the first pass only pairs with a robot pushed in the previous pass can overlap (the
@@ -258,7 +281,12 @@ def resolve_one(p, prm, ncand, built, stamp, ints, floats, stats):
                     break
         if need:
             stats[2] += 1
-            ncand, ints, floats = _build_candidates(p, reach, brute_max, ints, floats)
+            li, lj, lo, hi, base, q_links, slack2 = seed
+            if slack2 >= 0.0 and _moved_within(p, q_links, slack2):
+                ncand, ints, floats = seed_candidates(p, li, lj, lo, hi, base, reach, ints,
+                                                      floats)
+            else:
+                ncand, ints, floats = _build_candidates(p, reach, brute_max, ints, floats)
             (ci, cj, inc_start, inc, cmark, act, prevmark, curmark, lists, _, cell_of, order,
              start, tmp_j) = ints
             anchor, ai, aj, tmp_d, fs = floats
@@ -355,7 +383,8 @@ def resolve_batch(pos, prm):
     ints, floats = new_contact_state(n)
     stamp = 0
     stats = np.zeros(8, np.int64)
+    seed = no_seed()
     for s in range(b):
         _, _, stamp, ints, floats = resolve_one(pos[s], prm, 0, False, stamp, ints, floats,
-                                                stats)
+                                                stats, seed)
     return stats

@@ -32,7 +32,8 @@ import numpy as np
 
 from kilo_env import backend as _backend
 from kilo_env import estimates, messages, motion, sensing, stepper
-from kilo_env.actions import N_MOTIONS, N_UPDATES
+from kilo_env.actions import N_MOTIONS, N_UPDATES, in_range_kernel
+from kilo_env.backend import plain
 from kilo_env.config import SwarmConfig
 from kilo_env.contacts import CONTACT_STATS, resolve_contacts
 from kilo_env.fields import LIGHT_MAX, Field, FieldBatch, FieldDistribution
@@ -104,7 +105,6 @@ class SwarmSim:
         first = source if self.distribution is None else source.sample_one(
             np.random.default_rng(FIELD_STREAM))  # a placeholder until the first reset
         self.fields = FieldBatch.shared(first, self.n_swarms)
-        self._fields_version = 0
         b, n, k = self.n_swarms, self.n_robots, self.max_neighbours
         self.pos = np.zeros((b, n, 2))
         self.heading = np.zeros((b, n))
@@ -126,10 +126,10 @@ class SwarmSim:
         self.links = Pairs(empty, empty, np.zeros(0))  # all robots at the origin until reset
         self.action_nvec = np.array([N_MOTIONS, N_UPDATES, config.n_signals], dtype=np.int64)
         self._links_pos = np.full((b, n, 2), np.nan)  # the positions self.links were found at
-        self._step_params: stepper.StepParams | None = None
-        self._message_params = messages.params(config)
+        self._step_params: tuple | None = None  # plain(stepper.StepParams), made at the first step
+        self._message_params = plain(messages.params(config))
         self._contact_stats = np.zeros(len(CONTACT_STATS), dtype=np.int64)
-        self._field_cache: tuple | None = None  # (version, steps, pos, values) of the last reading
+        self._true_light = np.zeros((b, n))  # the noise-free field of the last light reading
 
     # ------------------------------------------------------------------ time
     @property
@@ -218,7 +218,6 @@ class SwarmSim:
                 return
             fields = [base] * len(idx)
         self.fields.replace(idx, fields)
-        self._fields_version += 1
 
     # ------------------------------------------------------------------ step
     def check_actions(self, actions: np.ndarray) -> np.ndarray:
@@ -228,8 +227,12 @@ class SwarmSim:
         if a.shape != shape:
             raise ValueError(f"actions must have shape {shape}, got {a.shape}")
         if a.dtype == np.int64:  # the common case: no dtype checks, no conversion
-            a = np.array(a, order="C")
-            if (a < 0).any() or (a >= self.action_nvec).any():
+            a = np.ascontiguousarray(a)
+            if self.backend == "numba":
+                ok = in_range_kernel(a, self.action_nvec)
+            else:
+                ok = a.min() >= 0 and bool((a < self.action_nvec).all())
+            if not ok:
                 self._raise_bad_action(a)
             return a
         if a.dtype == bool or not (np.issubdtype(a.dtype, np.integer)
@@ -303,18 +306,14 @@ class SwarmSim:
     def _advance_numba(self, a: np.ndarray, unoise: np.ndarray) -> Pairs:
         """Estimates, signals, motion with contacts and the new links in one compiled call."""
         if self._step_params is None:
-            self._step_params = stepper.step_params(self.config)
+            self._step_params = plain(stepper.step_params(self.config))
         links = self.links
         st = stepper.StepState(a, self.estimate, self.light, self.heard_count, self.heard_sum,
                                self.sample_count, self.pos, self.heading, self.leg_gain, unoise,
                                self.signal, self.last_action,
                                np.asarray(links.i, dtype=np.int64),
                                np.asarray(links.j, dtype=np.int64), self._links_pos)
-        threads = min(_backend.get_threads(), self.n_swarms)
-        if threads < 2:
-            result = stepper.step_kernel(self._step_params, st)
-        else:
-            result = stepper.step_parallel(self._step_params, st, threads)
+        result = stepper.step(self._step_params, st, min(_backend.get_threads(), self.n_swarms))
         est, count, heading, li, lj, ld, self._contact_stats = result
         self.estimate, self.sample_count, self.heading = est, count, heading
         return Pairs(li, lj, ld)
@@ -322,12 +321,13 @@ class SwarmSim:
     def _sense_light(self, swarms: np.ndarray | None, noise: np.ndarray) -> None:
         """The light readings of ``swarms`` (None: all) with standard normal ``noise``."""
         vals = self._field_values(swarms)
-        sigma = float(self.config.light_noise)
-        if swarms is None and self.backend == "numba" and vals.shape == self.light.shape:
-            sensing.light_kernel(np.asarray(vals, dtype=np.float64), noise, sigma, self.light,
-                                 self.light_prev, LIGHT_MAX)
-            return
         idx = slice(None) if swarms is None else swarms
+        self._true_light[idx] = vals
+        sigma = float(self.config.light_noise)
+        if swarms is None and self.backend == "numba":
+            sensing.light_kernel(self._true_light, noise, sigma, self.light, self.light_prev,
+                                 LIGHT_MAX)
+            return
         self.light_prev[idx] = self.light[idx]
         self.light[idx] = sensing.read_light(vals, noise, self.config.light_noise)
 
@@ -348,8 +348,8 @@ class SwarmSim:
         names = messages.Tables._fields
         if self.backend == "numba":
             if swarms is None:  # the kernel writes the tables in place
-                tables = messages.Tables(self.heard_count, self.heard_sum, self.nb_mask,
-                                         self.nb_dist_mm, self.nb_estimate, self.nb_signal)
+                tables = (self.heard_count, self.heard_sum, self.nb_mask, self.nb_dist_mm,
+                          self.nb_estimate, self.nb_signal)  # messages.Tables, as a plain tuple
                 threads = min(_backend.get_threads(), self.n_swarms)
                 args = (links.i, links.j, links.dist, u, g, prm, self.estimate, self.signal,
                         tables)
@@ -373,18 +373,12 @@ class SwarmSim:
         times: the one place the simulator evaluates its field(s)."""
         if swarms is not None:
             return sensing.field_at(self.fields, self.pos[swarms], self.time_s[swarms], swarms)
-        c = self._field_cache
-        if (c is not None and c[0] == self._fields_version and np.array_equal(c[1], self.steps)
-                and np.array_equal(c[2], self.pos)):
-            return c[3].copy()
-        vals = np.asarray(sensing.field_at(self.fields, self.pos, self.time_s), dtype=np.float64)
-        self._field_cache = (self._fields_version, self.steps.copy(), self.pos.copy(),
-                             vals.copy())
-        return vals
+        return sensing.field_at(self.fields, self.pos, self.steps * self.config.dt_s)
 
     def true_field(self) -> np.ndarray:
-        """The noise-free field at every robot, ``(B, N)`` [sensor units]."""
-        return self._field_values()
+        """The noise-free field at every robot at its last light reading (the last reset or
+        step), ``(B, N)`` [sensor units]: what the readings ``light`` are noisy versions of."""
+        return self._true_light.copy()
 
     def ground_truth(self) -> tuple[np.ndarray, np.ndarray]:
         """``(z_gt, variance)``, each ``(B,)``: every swarm's field's true mean over the ROI and

@@ -153,8 +153,8 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
         else:
             rewards = dict(zip(self.agents, res.rewards[0].tolist(), strict=True))
         info = {"reward_terms": res.reward_terms(0), "reward_swarm": swarm_reward,
-                "z_gt": float(self.task.ground_truth()[0])}
-        infos = {a: info for a in self.agents}
+                "z_gt": float(res.z_gt[0])}
+        infos = dict.fromkeys(self.agents, info)
         obs = dict(zip(self.agents, res.observations[0], strict=True))
         done = bool(res.truncated[0])
         terminations = dict.fromkeys(self.agents, False)

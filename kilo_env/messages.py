@@ -59,10 +59,11 @@ def deliver_numpy(links: Pairs, u: np.ndarray, g: np.ndarray, prm: MessageParams
     recv = np.concatenate([links.i, links.j])
     send = np.concatenate([links.j, links.i])
     dist_mm = np.concatenate([links.dist, links.dist]) * 1000.0
-    got = u < prm.p_heard
-    noise = g * prm.noise_mm
+    p_heard, noise_mm, min_mm = prm  # a MessageParams or its plain tuple
+    got = u < p_heard
+    noise = g * noise_mm
     recv, send = recv[got], send[got]
-    dist_mm = np.maximum(dist_mm[got] + noise[got], prm.min_mm)
+    dist_mm = np.maximum(dist_mm[got] + noise[got], min_mm)
     est = est.reshape(-1)
     n_flat = m * n
     heard_count = np.bincount(recv, minlength=n_flat).reshape(m, n)
@@ -92,7 +93,7 @@ def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables):
     """:func:`deliver_kernel` for swarms ``lo .. hi - 1``; their links are
     ``offs[s] .. offs[s + 1]`` (both robots of a link are in one swarm)."""
     heard_count, heard_sum, nb_mask, nb_dist, nb_est, nb_sig = tables
-    p_heard, noise_mm, min_mm = prm.p_heard, prm.noise_mm, prm.min_mm
+    p_heard, noise_mm, min_mm = prm
     n = heard_count.shape[1]
     k_max = nb_mask.shape[2]
     n_links = li.shape[0]
@@ -158,9 +159,10 @@ def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables):
     Message ``e`` of the numpy path is ``(recv, send) = (li[e], lj[e])`` for ``e < L`` and
     ``(lj[e - L], li[e - L])`` after; it gets through when ``u[e] < p_heard`` with distance
     ``max(1000 d + g[e] noise_mm, min_mm)``. Each receiver's table lists its K nearest by
-    that distance, ties in message order (numpy's stable lexsort)."""
-    m_sw = tables.heard_count.shape[0]
-    offs = swarm_offsets(li, m_sw, tables.heard_count.shape[1])
+    that distance, ties in message order (numpy's stable lexsort). ``prm`` and ``tables``
+    may be plain tuples (cheaper to call: :func:`kilo_env.backend.plain`)."""
+    m_sw = tables[0].shape[0]
+    offs = swarm_offsets(li, m_sw, tables[0].shape[1])
     _deliver_swarms(0, m_sw, offs, li, lj, ld, u, g, prm, est, sig, tables)
 
 
@@ -172,6 +174,6 @@ def deliver_chunk(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables):
 
 def deliver_parallel(li, lj, ld, u, g, prm, est, sig, tables, chunks: int) -> None:
     """:func:`deliver_kernel` with the swarms split into ``chunks`` run on threads."""
-    m_sw, n = tables.heard_count.shape
+    m_sw, n = tables[0].shape
     offs = swarm_offsets(li, m_sw, n)
     run_chunks(deliver_chunk, m_sw, chunks, offs, li, lj, ld, u, g, prm, est, sig, tables)

@@ -284,8 +284,10 @@ def _one_hot_into(dst: np.ndarray, index: np.ndarray, where: np.ndarray | None =
 def _observe_swarms(lo, hi, out, light, light_prev, estimate, clock, heard_count, last_action,
                     nb_mask, nb_dist, nb_est, nb_sig, n_motions, n_updates, n_signals,
                     r_comm_mm, dist_max, light_max, offs):
-    """:func:`observation_kernel` for swarms ``lo .. hi - 1``."""
+    """:func:`observation_kernel` for swarms ``lo .. hi - 1``: each row is zeroed in one
+    contiguous sweep (a memset), then its non-zero entries are written."""
     n = out.shape[1]
+    d = out.shape[2]
     k_max = nb_mask.shape[2]
     o_light, o_change, o_est, o_clock, o_heard = offs[0], offs[1], offs[2], offs[3], offs[4]
     o_motion, o_update, o_signal = offs[5], offs[6], offs[7]
@@ -295,31 +297,24 @@ def _observe_swarms(lo, hi, out, light, light_prev, estimate, clock, heard_count
     for s in range(lo, hi):
         c = clock[s]
         for i in range(n):
-            o = out[s, i]
+            for t in range(d):
+                out[s, i, t] = 0.0
             lt = light[s, i]
-            o[o_light] = lt / light_max
-            o[o_change] = (lt - light_prev[s, i]) / light_max
-            o[o_est] = estimate[s, i] / light_max
-            o[o_clock] = c
-            o[o_heard] = min(heard_count[s, i] / k_max, 1.0)
-            for q in range(n_motions):
-                o[o_motion + q] = 0.0
-            for q in range(n_updates):
-                o[o_update + q] = 0.0
-            for q in range(n_signals):
-                o[o_signal + q] = 0.0
-            o[o_motion + last_action[s, i, 0]] = 1.0
-            o[o_update + last_action[s, i, 1]] = 1.0
-            o[o_signal + last_action[s, i, 2]] = 1.0
+            out[s, i, o_light] = lt / light_max
+            out[s, i, o_change] = (lt - light_prev[s, i]) / light_max
+            out[s, i, o_est] = estimate[s, i] / light_max
+            out[s, i, o_clock] = c
+            out[s, i, o_heard] = min(heard_count[s, i] / k_max, 1.0)
+            out[s, i, o_motion + last_action[s, i, 0]] = 1.0
+            out[s, i, o_update + last_action[s, i, 1]] = 1.0
+            out[s, i, o_signal + last_action[s, i, 2]] = 1.0
             for q in range(k_max):
-                base = own + q * nbs
-                for t in range(nbs):
-                    o[base + t] = 0.0
                 if nb_mask[s, i, q]:
-                    o[base + q_present] = 1.0
-                    o[base + q_dist] = min(nb_dist[s, i, q] / r_comm_mm, dist_max)
-                    o[base + q_est] = nb_est[s, i, q] / light_max
-                    o[base + q_sig + nb_sig[s, i, q]] = 1.0
+                    base = own + q * nbs
+                    out[s, i, base + q_present] = 1.0
+                    out[s, i, base + q_dist] = min(nb_dist[s, i, q] / r_comm_mm, dist_max)
+                    out[s, i, base + q_est] = nb_est[s, i, q] / light_max
+                    out[s, i, base + q_sig + nb_sig[s, i, q]] = 1.0
 
 
 @njit(cache=True)

@@ -36,9 +36,9 @@ class ShareInputs:
     """What the terms of one step are computed from: the simulator, the ground truth of every
     swarm, and quantities several terms share (computed once, on first use)."""
 
-    def __init__(self, sim: Sim):
+    def __init__(self, sim: Sim, truth: tuple[np.ndarray, np.ndarray] | None = None):
         self.sim = sim
-        z_gt, var = ground_truth(sim)
+        z_gt, var = ground_truth(sim) if truth is None else truth
         self.z_gt = z_gt
         """``(B,)`` the field's mean over the ROI."""
         self.var = var[:, None]
@@ -145,35 +145,49 @@ def ground_truth(sim: Sim) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(z_gt, dtype=np.float64), np.asarray(var, dtype=np.float64)
 
 
-def reward_shares(sim: Sim, terms: tuple[str, ...] = REWARD_TERMS) -> dict[str, np.ndarray]:
+def reward_shares(sim: Sim, terms: tuple[str, ...] = REWARD_TERMS,
+                  truth: tuple[np.ndarray, np.ndarray] | None = None) -> dict[str, np.ndarray]:
     """Per-robot shares ``(B, N)`` of the requested reward terms, in declaration order
-    (computed by ``sim.backend``; both backends give the same values)."""
-    wanted = set(check_terms(terms))
-    terms = tuple(t for t in REWARD_TERMS if t in wanted)
-    inputs = ShareInputs(sim)
+    (computed by ``sim.backend``; both backends give the same values). ``truth``: the
+    ``(z_gt, variance)`` of :func:`ground_truth` if already computed."""
+    if terms is not REWARD_TERMS:
+        wanted = set(check_terms(terms))
+        terms = tuple(t for t in REWARD_TERMS if t in wanted)
+    inputs = ShareInputs(sim, truth)
     kernel: dict[str, np.ndarray] = {}
     if sim.backend == "numba" and any(t in _KERNEL_INDEX for t in terms):
         kernel = _shares_numba(sim, terms, inputs)
     return {t: kernel[t] if t in kernel else _SPECS[t].shares(inputs) for t in terms}
 
 
+def _row_means(x: np.ndarray) -> np.ndarray:
+    """``x.mean(axis=-1)`` of a float64 ``(B, N)`` array, bit for bit (numpy's mean is this
+    sum divided by the count), without ``mean``'s Python overhead."""
+    return np.add.reduce(x, axis=-1) / x.shape[-1]
+
+
+_GROUPS = {"est": ("accuracy", "trueness", "precision"),
+           "sp": ("spatial_accuracy", "spatial_trueness", "spatial_precision")}
+
+
 def _shares_numba(sim: Sim, terms: tuple[str, ...], inputs: ShareInputs) -> dict[str, np.ndarray]:
     """The built-in terms of ``terms`` with one compiled kernel; the means are numpy's, so
     every share is bit for bit the numpy path's. The shares are views of one array."""
     b, n = sim.n_swarms, sim.n_robots
-    want_est = any(t in terms for t in ("accuracy", "trueness", "precision"))
-    want_sp = any(t in terms for t in ("spatial_accuracy", "spatial_trueness",
-                                       "spatial_precision"))
+    want_est = terms is REWARD_TERMS or any(t in terms for t in _GROUPS["est"])
+    want_sp = terms is REWARD_TERMS or any(t in terms for t in _GROUPS["sp"])
     want_lost = "lost" in terms
     est = sim.estimate
-    zc_est = est.mean(axis=-1) if want_est and n else np.zeros(b)
+    zc_est = _row_means(est) if want_est and n else np.zeros(b)
     spatial = np.asarray(sim.true_field(), dtype=np.float64) if want_sp else est
-    zc_sp = spatial.mean(axis=-1) if want_sp and n else np.zeros(b)
+    zc_sp = _row_means(spatial) if want_sp and n else np.zeros(b)
     giant = inputs.giant if want_lost else np.zeros((b, n), dtype=bool)
     out = np.empty((len(_KERNEL_TERMS), b, n))
     shares_kernel(out, est, zc_est, spatial, zc_sp, inputs.z_gt, inputs.var.reshape(b), giant,
                   sim.pos, float(sim.field.roi_half_width_m), want_est, want_sp, want_lost,
                   "outside_roi" in terms)
+    if terms is REWARD_TERMS and _KERNEL_TERMS == REWARD_TERMS:
+        return dict(zip(REWARD_TERMS, out, strict=True))
     return {name: out[_KERNEL_INDEX[name]] for name in terms if name in _KERNEL_INDEX}
 
 
@@ -241,24 +255,29 @@ def shares_kernel(out, est, zc_est, spatial, zc_sp, z_gt, var, giant, pos, half_
     b = est.shape[0]
     n = est.shape[1]
     nn = max(n, 1)
-    for s in range(b):
+    for s in range(b):  # one simple loop per group and swarm (the compiler vectorises them)
         z = z_gt[s]
         vv = var[s]
-        for k in range(n):
-            if want_est:
+        if want_est:
+            zc = zc_est[s]
+            for k in range(n):
                 dev = est[s, k] - z
                 out[0, s, k] = (dev * dev / nn) / vv
-                out[1, s, k] = (dev * (zc_est[s] - z) / nn) / vv
-                dc = est[s, k] - zc_est[s]
+                out[1, s, k] = (dev * (zc - z) / nn) / vv
+                dc = est[s, k] - zc
                 out[2, s, k] = (dc * dc / nn) / vv
-            if want_sp:
+        if want_sp:
+            zc = zc_sp[s]
+            for k in range(n):
                 dev = spatial[s, k] - z
                 out[3, s, k] = (dev * dev / nn) / vv
-                out[4, s, k] = (dev * (zc_sp[s] - z) / nn) / vv
-                dc = spatial[s, k] - zc_sp[s]
+                out[4, s, k] = (dev * (zc - z) / nn) / vv
+                dc = spatial[s, k] - zc
                 out[5, s, k] = (dc * dc / nn) / vv
-            if want_lost:
+        if want_lost:
+            for k in range(n):
                 out[6, s, k] = 0.0 if giant[s, k] else 1.0 / n
-            if want_out:
+        if want_out:
+            for k in range(n):
                 outside = abs(pos[s, k, 0]) > half_width or abs(pos[s, k, 1]) > half_width
                 out[7, s, k] = 1.0 / n if outside else 0.0

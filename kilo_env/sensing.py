@@ -16,7 +16,10 @@ from kilo_env.fields import LIGHT_MAX, FieldBatch
 def field_at(fields: FieldBatch, pos: np.ndarray, times: np.ndarray,
              swarms: np.ndarray | None = None) -> np.ndarray:
     """The noise-free light at ``pos`` ``(M, N, 2)`` of swarms ``swarms`` (default all) of
-    ``fields`` (one field per swarm) at their times ``times`` ``(M,)``."""
+    ``fields`` (one field per swarm) at their times ``times`` ``(M,)``, float64."""
+    const = fields.constant_field if swarms is None else None
+    if const is not None and type(pos) is np.ndarray and pos.dtype == np.float64:
+        return np.asarray(const.values(pos), dtype=np.float64)  # the hot path
     return fields.values(pos, times, swarms=swarms)
 
 

@@ -2,8 +2,8 @@
 
 Owns: :class:`StepParams` (every scalar of the step kernels, built once from a
 :class:`~kilo_env.config.SwarmConfig` by :func:`step_params`), :class:`StepState` (the arrays
-a step reads and writes) and :func:`step_kernel` / :func:`step_parallel`, which run
-the stage kernels of :mod:`kilo_env.estimates`, :mod:`kilo_env.motion`,
+a step reads and writes) and :func:`step` (:func:`step_kernel` / :func:`step_parallel`),
+which run the stage kernels of :mod:`kilo_env.estimates`, :mod:`kilo_env.motion`,
 :mod:`kilo_env.contacts` and :mod:`kilo_env.pairs` swarm by swarm in one compiled call
 (numba inlines them). It holds no physics of its own; the numpy backend runs the same stages
 one after another in :class:`kilo_env.core.SwarmSim`.
@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 
 from kilo_env import contacts, estimates, motion
-from kilo_env.backend import njit, run_chunks
+from kilo_env.backend import njit, plain, run_chunks
 from kilo_env.contacts import ContactParams, new_contact_state, resolve_one, seed_candidates
 from kilo_env.estimates import EstimateParams, update_swarm
 from kilo_env.motion import MotionParams, substep, swarm_velocities
@@ -37,6 +37,7 @@ class StepParams(NamedTuple):
     link_mode: int  # kilo_env.pairs.MODE_*: link distances as the numpy search computes them
     brute_max: int
     seed_from_links: bool  # the links reach at least as far as the contact candidates
+    seed_slack2: float  # squared drift from the links' positions that keeps them a superset
 
 
 class StepState(NamedTuple):
@@ -62,9 +63,29 @@ class StepState(NamedTuple):
 def step_params(cfg) -> StepParams:
     """The :class:`StepParams` of a :class:`~kilo_env.config.SwarmConfig`."""
     cp = contacts.params(cfg.radius_m, cfg.n_robots)
+    # Two robots each within m of where the links were found, now closer than the candidate
+    # reach, were closer than reach + 2 m < r_comm then: linked (with a margin for rounding).
+    slack = 0.5 * (cfg.r_comm_m - cp.reach) * (1.0 - 1e-6)
     return StepParams(estimates.params(cfg), motion.params(cfg), cp, float(cfg.r_comm_m),
                       int(link_mode(cfg.n_robots)), int(BRUTE_MAX_N),
-                      bool(cfg.r_comm_m >= cp.reach))
+                      bool(cfg.r_comm_m >= cp.reach), float(slack * slack) if slack > 0 else -1.0)
+
+
+def step(prm: StepParams | tuple, st: StepState, threads: int = 1):
+    """One control step of every swarm of ``st``: :func:`step_kernel` (``threads < 2``) or
+    :func:`step_parallel`. ``prm``: the :class:`StepParams`, or ``plain(prm)`` made once (what
+    the kernels take; :func:`kilo_env.backend.plain`)."""
+    args = plain(prm) if isinstance(prm, StepParams) else prm
+    if threads < 2:
+        return step_kernel(args, tuple(st))
+    return step_parallel(args, st, threads)
+
+
+@njit(cache=True, inline="always")
+def _named(prm, st):
+    """The :class:`StepParams` and :class:`StepState` of their plain tuples."""
+    return (StepParams(EstimateParams(*prm[0]), MotionParams(*prm[1]), ContactParams(*prm[2]),
+                       prm[3], prm[4], prm[5], prm[6], prm[7]), StepState(*st))
 
 
 @njit(cache=True)
@@ -106,13 +127,15 @@ def _step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, stats, link_c
                                                       offs[s + 1], s * n, cp.reach, ints,
                                                       floats)
                 built = True
+        seed = (st.links_i, st.links_j, offs[s], offs[s + 1], s * n, st.links_pos[s],
+                prm.seed_slack2 if built else -1.0)  # links found elsewhere: no superset
         swarm_velocities(s, prm.motion, st.actions, st.leg_gain, st.unoise, st.heading, th,
                          v_lin, omega, arc, turning)
-        for step in range(prm.motion.substeps):
-            substep(step, prm.motion, p, th, v_lin, omega, arc, turning, th_prev, sin_prev,
+        for sub in range(prm.motion.substeps):
+            substep(sub, prm.motion, p, th, v_lin, omega, arc, turning, th_prev, sin_prev,
                     cos_prev)
             ncand, built, stamp, ints, floats = resolve_one(p, cp, ncand, built, stamp, ints,
-                                                            floats, stats)
+                                                            floats, stats, seed)
     # ---- the new true links of these swarms
     oi = np.empty(link_cap, np.int64)
     oj = np.empty(link_cap, np.int64)
@@ -132,12 +155,14 @@ def _step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, stats, link_c
 
 
 @njit(cache=True)
-def step_kernel(prm, st):
+def step_kernel(prm_t, st_t):
     """Estimate update, motion with contacts after every substep, and the new true links.
 
+    ``prm_t``, ``st_t``: the plain tuples of a :class:`StepParams` and a :class:`StepState`.
     Writes ``pos``, ``signal``, ``last_action`` and ``links_pos`` of ``st`` in place; returns
     the new ``(estimate, sample_count, heading)``, the links ``(i, j, dist)`` and the contact
     counters (:data:`kilo_env.contacts.CONTACT_STATS`). Swarm by swarm, in one thread."""
+    prm, st = _named(prm_t, st_t)
     b = st.pos.shape[0]
     n = st.pos.shape[1]
     new_est = np.empty((b, n))
@@ -151,16 +176,17 @@ def step_kernel(prm, st):
 
 
 @njit(cache=True, nogil=True)
-def step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, link_cap):
+def step_chunk(lo, hi, prm_t, st_t, offs, new_est, new_cnt, new_head, link_cap):
     """Swarms ``lo .. hi - 1`` of :func:`step_kernel`, without the GIL: their links
     ``(i, j, dist)`` and contact counters."""
+    prm, st = _named(prm_t, st_t)
     stats = np.zeros(8, np.int64)
     oi, oj, od, cnt = _step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, stats,
                                   link_cap)
     return oi[:cnt], oj[:cnt], od[:cnt], stats
 
 
-def step_parallel(prm: StepParams, st: StepState, chunks: int):
+def step_parallel(prm_t: tuple, st: StepState, chunks: int):
     """:func:`step_kernel` with the swarms split into ``chunks`` run on threads (the same
     results: every swarm is computed exactly as in the serial kernel)."""
     b, n = st.pos.shape[:2]
@@ -168,7 +194,7 @@ def step_parallel(prm: StepParams, st: StepState, chunks: int):
     new_cnt = np.empty((b, n), np.int64)
     new_head = np.empty((b, n))
     offs = swarm_offsets(st.links_i, b, n)
-    parts = run_chunks(step_chunk, b, chunks, prm, st, offs, new_est, new_cnt, new_head,
+    parts = run_chunks(step_chunk, b, chunks, prm_t, tuple(st), offs, new_est, new_cnt, new_head,
                        max(64, 4 * (b // chunks + 1) * n))
     li, lj, ld = (np.concatenate([p[q] for p in parts]) for q in range(3))
     stats = np.sum([p[3] for p in parts], axis=0)

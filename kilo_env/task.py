@@ -49,6 +49,8 @@ class StepResult:
     truncated: np.ndarray
     shares: dict[str, np.ndarray]
     """Unweighted per-robot shares ``(B, N)`` of every reward term."""
+    z_gt: np.ndarray
+    """``(B,)`` every swarm's ground truth after the step."""
 
     def reward_terms(self, swarm: int) -> dict[str, float]:
         """Every unweighted reward term's value for swarm ``swarm``, by name."""
@@ -112,18 +114,19 @@ class Task:
         """Advance every swarm one control step. ``actions``: ``(B, N, 3)`` integers (motion,
         update, signal), checked unless ``validated`` (from :meth:`check_actions`)."""
         self.sim.step(actions, validated=validated)
-        shares = reward_shares(self.sim, REWARD_TERMS)
+        truth = self.sim.ground_truth()
+        shares = reward_shares(self.sim, REWARD_TERMS, truth)
         self.last_shares = shares
         per_robot = combine(shares, self.weights)
         swarm_reward = per_robot.sum(axis=1)
-        if self.config.reward == "shared":
-            rewards = np.repeat(swarm_reward[:, None], self.n_robots, axis=1)
+        if self.config.reward == "shared":  # a read-only view: every robot the swarm's reward
+            rewards = np.broadcast_to(swarm_reward[:, None], per_robot.shape)
         else:
             rewards = per_robot
         terms = swarm_values(shares)
         self.term_sums += terms
         return StepResult(self.observations(), rewards, swarm_reward, terms,
-                          self.sim.steps >= self.max_cycles, shares)
+                          self.sim.steps >= self.max_cycles, shares, truth[0])
 
     def observations(self) -> np.ndarray:
         """Observations ``(B, N, D)`` float32 of every robot now."""

@@ -632,6 +632,12 @@ class FieldBatch:
         return bool(self._tv.any())
 
     @property
+    def constant_field(self) -> Field | None:
+        """The one field of every swarm if they share it and it does not vary in time (its
+        ``values(pos)`` is then every swarm's light, the simulator's fast path), else None."""
+        return self._fields[0] if self._shared and not self._any_tv else None
+
+    @property
     def is_shared(self) -> bool:
         """True if every swarm has the same field object."""
         return self._shared
