@@ -33,18 +33,22 @@ Reward terms (declared in ``kilo_env.reward``; ``reward_weights`` picks and weig
 
 {reward_table}
 
-``infos[agent]["reward_terms"]`` holds every reward term's swarm value (unweighted),
-``infos[agent]["reward_swarm"]`` the swarm's total reward and ``infos[agent]["z_gt"]`` the
-episode's ground truth (never part of an observation); ``env.field`` is the episode's field.
+Infos: one dict per agent, with the same flat scalar keys at ``reset`` and ``step``:
+``"z_gt"`` the episode's ground truth (never part of an observation), ``"reward_swarm"`` the
+swarm's total reward of the step and ``"term_<name>"`` every reward term's swarm value
+(unweighted; :data:`INFO_KEYS`); at ``reset`` the reward keys are 0. ``env.field`` is the
+episode's field.
 ``env.metrics()`` returns the
 paper's metrics of the true state; ``env.positions``, ``env.headings`` and ``env.estimates``
 are read-only copies of it, for analysis only.
 
 Names, as in PettingZoo's own environments: :func:`parallel_env` (this ParallelEnv),
 :func:`env` (its AEC form, with PettingZoo's order-enforcing wrapper and an action check),
-:class:`raw_env` (the ParallelEnv class). ``import kilo_env`` registers ``kilo_env/kilobots-v0``
-and variants with PettingZoo (``pettingzoo.make("parallel", "kilo_env/kilobots_ramp-v0")``,
-``"aec"`` likewise; see :data:`REGISTERED`).
+:class:`raw_env` (the ParallelEnv class). ``parallel_env(flat_actions=True)`` (and ``env``)
+give every agent one ``Discrete(96)`` action instead (:class:`kilo_env.wrappers.FlatActions`).
+``import kilo_env`` registers ``kilo_env/kilobots-v0`` and variants with PettingZoo's registry
+(PettingZoo >= 1.28; ``pettingzoo.make("parallel", "kilo_env/kilobots_ramp-v0")``, ``"aec"``
+likewise; see :data:`REGISTERED`).
 """
 
 from __future__ import annotations
@@ -60,17 +64,22 @@ from pettingzoo.utils.conversions import parallel_to_aec_wrapper
 
 from kilo_env.env_config import EnvConfig, resolve_env_config
 from kilo_env.observation import size_formula, slot_table
-from kilo_env.reward import term_table
+from kilo_env.reward import REWARD_TERMS, term_table
 from kilo_env.task import Task
+from kilo_env.wrappers import FlatActions
 
 if __doc__:  # None under python -OO; the tables derive from the registries
     __doc__ = (__doc__.replace("{obs_size}", size_formula())
                .replace("{observation_table}", slot_table())
                .replace("{reward_table}", term_table()))
 
-__all__ = ["AGENT_PREFIX", "REGISTERED", "env", "parallel_env", "raw_env", "register_envs"]
+__all__ = ["AGENT_PREFIX", "INFO_KEYS", "REGISTERED", "env", "parallel_env", "raw_env",
+           "register_envs"]
 
 AGENT_PREFIX = "kilobot_"
+TERM_KEYS = tuple(f"term_{t}" for t in REWARD_TERMS)
+INFO_KEYS = ("z_gt", "reward_swarm", *TERM_KEYS)
+"""The keys of every agent's info dict, at reset and at every step (all floats)."""
 
 
 class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming convention
@@ -133,8 +142,9 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
         obs = self.task.reset(seed=seed, fields=fields)[0]
         self.agents = list(self.possible_agents)
         self._has_reset = True
-        z_gt = float(self.task.ground_truth()[0])
-        infos = {a: {"z_gt": z_gt} for a in self.agents}
+        info = dict.fromkeys(INFO_KEYS, 0.0)
+        info["z_gt"] = float(self.task.ground_truth()[0])
+        infos = {a: info.copy() for a in self.agents}
         if self.render_mode == "human":
             self.render()
         return dict(zip(self.agents, obs, strict=True)), infos
@@ -152,9 +162,9 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
             rewards = dict.fromkeys(self.agents, swarm_reward)
         else:
             rewards = dict(zip(self.agents, res.rewards[0].tolist(), strict=True))
-        info = {"reward_terms": res.reward_terms(0), "reward_swarm": swarm_reward,
-                "z_gt": float(res.z_gt[0])}
-        infos = dict.fromkeys(self.agents, info)
+        info = {"z_gt": float(res.z_gt[0]), "reward_swarm": swarm_reward}  # INFO_KEYS order
+        info.update(zip(TERM_KEYS, res.terms[0].tolist(), strict=True))
+        infos = {a: info.copy() for a in self.agents}
         obs = dict(zip(self.agents, res.observations[0], strict=True))
         done = bool(res.truncated[0])
         terminations = dict.fromkeys(self.agents, False)
@@ -271,26 +281,33 @@ class ActionCheckWrapper(BaseWrapper):
     def step(self, action: Any) -> None:
         agent = self.agent_selection
         if not (action is None and (self.terminations[agent] or self.truncations[agent])):
-            nvec = self.action_space(agent).nvec
+            space = self.action_space(agent)
+            nvec = space.nvec if isinstance(space, spaces.MultiDiscrete) else np.array(space.n)
             a = np.asarray(action)
             ok = (a.shape == nvec.shape and a.dtype.kind in "iuf" and bool(np.isfinite(a).all())
                   and bool((a == np.round(a)).all()) and bool((a >= 0).all())
                   and bool((a < nvec).all()))
             if not ok:
-                raise ValueError(f"action of {agent} must be 3 integers in 0..{nvec - 1}, "
-                                 f"got {action!r}")
+                what = (f"{len(nvec)} integers in 0..{nvec - 1}" if nvec.shape
+                        else f"an integer in 0..{int(nvec) - 1}")
+                raise ValueError(f"action of {agent} must be {what}, got {action!r}")
         super().step(action)
 
 
-def parallel_env(**kwargs: Any) -> raw_env:
-    """The ParallelEnv; keywords as :class:`raw_env`."""
-    return raw_env(**kwargs)
+def parallel_env(*, flat_actions: bool = False, **kwargs: Any) -> raw_env | FlatActions:
+    """The ParallelEnv; keywords as :class:`raw_env`. ``flat_actions=True``: every agent acts
+    with one ``Discrete(96)`` index (:class:`kilo_env.wrappers.FlatActions`)."""
+    if not isinstance(flat_actions, bool):
+        raise ValueError(f"flat_actions must be True or False, got {flat_actions!r}")
+    base = raw_env(**kwargs)
+    return FlatActions(base) if flat_actions else base
 
 
-def env(**kwargs: Any) -> AECEnv:
+def env(*, flat_actions: bool = False, **kwargs: Any) -> AECEnv:
     """The AEC form (PettingZoo's ``parallel_to_aec``, an immediate action check and the
-    order-enforcing wrapper, as PettingZoo's own environments); keywords as :class:`raw_env`."""
-    aec = parallel_to_aec_wrapper(raw_env(**kwargs))
+    order-enforcing wrapper, as PettingZoo's own environments); keywords as
+    :func:`parallel_env`."""
+    aec = parallel_to_aec_wrapper(parallel_env(flat_actions=flat_actions, **kwargs))
     return OrderEnforcingWrapper(ActionCheckWrapper(aec))
 
 
@@ -299,6 +316,7 @@ REGISTERED: dict[str, dict[str, Any]] = {
     "kilo_env/kilobots_radial-v0": {"field": "radial"},
     "kilo_env/kilobots_ramp-v0": {"field": "ramp"},
     "kilo_env/kilobots_gaussian-v0": {"field": "gaussian"},
+    "kilo_env/kilobots_discrete-v0": {"flat_actions": True},
 }
 """The environment ids :func:`register_envs` adds to PettingZoo's registries (``"parallel"``
 and ``"aec"``), with their default keywords."""
@@ -306,9 +324,12 @@ and ``"aec"``), with their default keywords."""
 
 def register_envs() -> None:
     """Register :data:`REGISTERED` with PettingZoo (``pettingzoo.make("parallel", id)`` /
-    ``pettingzoo.make("aec", id)``); ids already registered are left alone."""
+    ``pettingzoo.make("aec", id)``); ids already registered are left alone. PettingZoo
+    before 1.28 has no registry: nothing to do there."""
     import pettingzoo
 
+    if not hasattr(pettingzoo, "register"):
+        return
     for env_id, kwargs in REGISTERED.items():
         if env_id not in pettingzoo.parallel_registry:
             pettingzoo.register("parallel", env_id, entry_point=f"{__name__}:parallel_env",

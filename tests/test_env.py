@@ -18,6 +18,7 @@ from pettingzoo.test import (
 import kilo_env
 from kilo_env.measure import METRIC_KEYS
 from kilo_env.metrics import estimation_errors
+from kilo_env.reward import REWARD_TERMS
 
 
 def small_env(**kwargs):
@@ -135,7 +136,7 @@ def test_reward_modes_and_terms(mode):
     env.reset(seed=0)
     _, rewards, _, _, infos = env.step({a: env.action_space(a).sample() for a in env.agents})
     info = infos["kilobot_0"]
-    terms = info["reward_terms"]
+    terms = {k: info[f"term_{k}"] for k in REWARD_TERMS}
     expected = -sum(w * terms[k] for k, w in weights.items())
     assert info["reward_swarm"] == pytest.approx(expected)
     values = np.array(list(rewards.values()))

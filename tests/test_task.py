@@ -51,7 +51,7 @@ def test_task_is_what_the_parallel_env_shows(mode):
         assert np.array_equal(res.observations[0], np.stack(list(obs.values())))
         assert res.rewards.shape == (1, 8)
         assert res.rewards[0].tolist() == list(rew.values())
-        assert res.reward_terms(0) == infos["kilobot_0"]["reward_terms"]
+        assert res.reward_terms(0) == {t: infos["kilobot_0"][f"term_{t}"] for t in REWARD_TERMS}
         assert float(res.swarm_reward[0]) == infos["kilobot_0"]["reward_swarm"]
         assert bool(res.truncated[0]) == all(trunc.values()) == (t == 3)
     assert np.array_equal(task.term_sums[0], sums)
@@ -198,10 +198,22 @@ def test_aec_rejects_a_bad_action_at_once_with_a_value_error():
         aec.step(np.array([1.5, 0, 0]))
 
 
+HAS_REGISTRY = hasattr(pettingzoo, "register")  # PettingZoo >= 1.28
+needs_registry = pytest.mark.skipif(not HAS_REGISTRY, reason="this PettingZoo has no registry")
+
+
+def test_registration_follows_pettingzoo():
+    assert HAS_REGISTRY == all(e in getattr(pettingzoo, "parallel_registry", {})
+                               for e in env_module.REGISTERED)
+
+
+@needs_registry
 @pytest.mark.parametrize("env_id", sorted(env_module.REGISTERED))
 def test_registered_with_pettingzoo(env_id):
     par = pettingzoo.make("parallel", env_id, n_robots=6, max_cycles=20)
-    assert isinstance(par, kilo_env.raw_env)
+    assert isinstance(par.unwrapped, kilo_env.raw_env)
+    flat = env_module.REGISTERED[env_id].get("flat_actions", False)
+    assert isinstance(par, kilo_env.wrappers.FlatActions) == flat
     field = env_module.REGISTERED[env_id].get("field", "radial")
     assert par.config.swarm.field.name == field
     parallel_api_test(par, num_cycles=25)
@@ -209,6 +221,7 @@ def test_registered_with_pettingzoo(env_id):
     api_test(aec, num_cycles=15)
 
 
+@needs_registry
 def test_registered_env_seeding():
     parallel_seed_test(lambda: pettingzoo.make("parallel", "kilo_env/kilobots_ramp-v0",
                                                n_robots=6, max_cycles=20), num_cycles=20)

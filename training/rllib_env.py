@@ -65,7 +65,7 @@ class TrainingView(BaseParallelWrapper):
         agents = list(self.env.agents)
         obs, rewards, terms, truncs, infos = self.env.step(actions)
         info = next(iter(infos.values()), {})
-        swarm_terms = info.get("reward_terms", {})
+        swarm_terms = {k[len("term_"):]: v for k, v in info.items() if k.startswith("term_")}
         for term, value in swarm_terms.items():
             self._terms[term] = self._terms.get(term, 0.0) + float(value)
         extra = sum(w * swarm_terms.get(t, 0.0) for t, w in self.shared.items())
