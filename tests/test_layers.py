@@ -48,6 +48,7 @@ LAYER_OF = {
     "kilo_env": "env",
     "kilo_env.env": "env",
     "kilo_env.vec_env": "env",
+    "kilo_env.wrappers": "env",
     "kilo_env.baselines": "controllers",
     "kilo_env.baselines.experiments": "experiments",
     "kilo_env.training": "training",
