@@ -82,6 +82,8 @@ def make_policy(name: str, env: Any = None, **kwargs: Any) -> Policy:
         if "layout" in kwargs:
             raise ValueError("pass either env= or layout=, not both")
         kwargs["layout"] = env.layout
+        if name in ("individual", "diffusion", "level"):
+            kwargs.setdefault("dt_s", env.config.swarm.dt_s)  # their durations are in seconds
     if name == "paper":
         layout = kwargs.pop("layout", None)
         params = kwargs.pop("params", None)

@@ -26,8 +26,9 @@ from kilo_env.actions import Motion, Update
 from kilo_env.baselines.motion import CBPT, CBPTParams, random_walk
 from kilo_env.baselines.obs import ObsView, SlotIndex
 from kilo_env.baselines.policy import action_nvec, check_observations, policy_rng
-from kilo_env.checks import int_at_least
+from kilo_env.checks import int_at_least, number_above
 from kilo_env.observation import ObservationLayout
+from kilo_env.timing import steps_of
 
 __all__ = ["ConstantLevelController", "DiffusionController", "IndividualController",
            "RandomPolicy"]
@@ -45,19 +46,43 @@ def _n_agents(n_agents: Any) -> int:
 
 
 class _RandomWalkSampler:
-    """Random walk with a running mean of own samples; shared by the two controllers."""
+    """Random walk with a running mean of own samples; shared by the controllers below.
+
+    ``dt_s``: the env's control step; ``walk_period_s``: a random-walk choice every this many
+    seconds (the motion is kept in between) [FW: ~32 ticks, ~1 s]; ``sample_period_s``: one
+    own sample every this many seconds (this project: 1 s). Both are whole steps of
+    ``dt_s`` (:func:`kilo_env.timing.steps_of`); at ``dt_s = 1`` every step."""
 
     rng_stream = 0
 
-    def __init__(self, layout: ObservationLayout | None):
+    def __init__(self, layout: ObservationLayout | None, dt_s: float = 1.0,
+                 walk_period_s: float = 1.0, sample_period_s: float = 1.0):
         self.layout = _layout(layout)
         self._index = SlotIndex.of(self.layout)
+        self.dt_s = number_above("dt_s", dt_s, 0)
+        self._walk_steps = steps_of(number_above("walk_period_s", walk_period_s, 0), self.dt_s)
+        self._sample_steps = steps_of(number_above("sample_period_s", sample_period_s, 0),
+                                      self.dt_s)
         self.reset(None, 0)
 
     def reset(self, seed: int | None, n_agents: int) -> None:
         self.n_agents = _n_agents(n_agents)
         self.rng = policy_rng(seed, self.rng_stream)
         self.samples_taken = np.zeros(self.n_agents, dtype=np.int64)
+        self._t = 0
+        self._walk_motion = np.full(self.n_agents, int(Motion.STOP), dtype=np.int64)
+
+    def _tick(self) -> tuple[bool, bool]:
+        """``(walk decision due, sample due)`` this step; advances the step counter."""
+        t = self._t
+        self._t += 1
+        return t % self._walk_steps == 0, t % self._sample_steps == 0
+
+    def _walk(self, u: np.ndarray, decide: bool) -> np.ndarray:
+        """The random-walk motions (a new choice from ``u`` when ``decide``, else kept)."""
+        if decide:
+            self._walk_motion = random_walk(u)
+        return self._walk_motion.copy()
 
     def _view(self, observations: np.ndarray) -> ObsView:
         obs = check_observations(observations, self.n_agents, self.layout.size)
@@ -82,13 +107,17 @@ class IndividualController(_RandomWalkSampler):
     rng_stream = 2
 
     def __init__(self, t_sw: int = 80, cbpt: CBPTParams | None = None,
-                 layout: ObservationLayout | None = None):
+                 layout: ObservationLayout | None = None, dt_s: float = 1.0,
+                 walk_period_s: float = 1.0, sample_period_s: float = 1.0):
         int_at_least("t_sw", t_sw, 0)
         self.t_sw = int(t_sw)
-        self.cbpt_params = CBPTParams() if cbpt is None else cbpt
+        dt = number_above("dt_s", dt_s, 0)
+        self.cbpt_params = CBPTParams(dt_s=dt) if cbpt is None else cbpt
         if not isinstance(self.cbpt_params, CBPTParams):
             raise ValueError(f"cbpt must be a CBPTParams, got {type(cbpt).__name__}")
-        super().__init__(layout)
+        if self.cbpt_params.dt_s != dt:
+            raise ValueError(f"cbpt.dt_s ({self.cbpt_params.dt_s}) must equal dt_s ({dt})")
+        super().__init__(layout, dt, walk_period_s, sample_period_s)
 
     def reset(self, seed: int | None, n_agents: int) -> None:
         super().reset(seed, n_agents)
@@ -103,9 +132,11 @@ class IndividualController(_RandomWalkSampler):
         v = self._view(observations)
         n = self.n_agents
         u = self.rng.random((n, 2))  # walk, turn side
+        decide, sample = self._tick()
         explore = self.samples_taken < self.t_sw
-        update = np.where(explore, self._sample_update(explore), Update.HOLD).astype(np.int64)
-        motion = random_walk(u[:, 0])
+        take = explore & sample
+        update = np.where(take, self._sample_update(take), Update.HOLD).astype(np.int64)
+        motion = self._walk(u[:, 0], decide)
         exploit = ~explore
         motion[exploit] = self.cbpt.step(exploit, v.light, v.estimate, u[:, 1])[exploit]
         return np.stack([motion, update, np.zeros(n, dtype=np.int64)], axis=1)
@@ -117,15 +148,18 @@ class DiffusionController(_RandomWalkSampler):
 
     rng_stream = 3
 
-    def __init__(self, layout: ObservationLayout | None = None):
-        super().__init__(layout)
+    def __init__(self, layout: ObservationLayout | None = None, dt_s: float = 1.0,
+                 walk_period_s: float = 1.0, sample_period_s: float = 1.0):
+        super().__init__(layout, dt_s, walk_period_s, sample_period_s)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         self._view(observations)  # validates the shape
         n = self.n_agents
         u = self.rng.random(n)
-        update = self._sample_update(np.ones(n, dtype=bool))
-        return np.stack([random_walk(u), update, np.zeros(n, dtype=np.int64)], axis=1)
+        decide, sample = self._tick()
+        take = np.full(n, sample)
+        update = np.where(take, self._sample_update(take), Update.HOLD).astype(np.int64)
+        return np.stack([self._walk(u, decide), update, np.zeros(n, dtype=np.int64)], axis=1)
 
 
 class RandomPolicy:
@@ -161,14 +195,15 @@ class ConstantLevelController(_RandomWalkSampler):
     rng_stream = 5
 
     def __init__(self, level: float = 500.0, tolerance: float = 25.0,
-                 layout: ObservationLayout | None = None):
+                 layout: ObservationLayout | None = None, dt_s: float = 1.0,
+                 walk_period_s: float = 1.0):
         for name, value, low in (("level", level, 0.0), ("tolerance", tolerance, 0.0)):
             if isinstance(value, bool) or not isinstance(value, int | float) \
                     or not np.isfinite(value) or value < low:
                 raise ValueError(f"{name} must be a finite number >= {low:g}, got {value!r}")
         self.level = float(level)
         self.tolerance = float(tolerance)
-        super().__init__(layout)
+        super().__init__(layout, dt_s, walk_period_s)
 
     def reset(self, seed: int | None, n_agents: int) -> None:
         super().reset(seed, n_agents)
@@ -177,7 +212,8 @@ class ConstantLevelController(_RandomWalkSampler):
     def act(self, observations: np.ndarray) -> np.ndarray:
         v = self._view(observations)
         n = self.n_agents
-        motion = random_walk(self.rng.random(n))
+        decide, _ = self._tick()
+        motion = self._walk(self.rng.random(n), decide)
         hit = ~self.found & (np.abs(v.light - self.level) <= self.tolerance)
         update = np.where(hit, Update.SAMPLE_RESTART, Update.HOLD).astype(np.int64)
         self.found |= hit

@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from kilo_env.actions import Motion
-from kilo_env.checks import int_at_least, number_at_least, number_in
+from kilo_env.checks import number_above, number_at_least, number_in
+from kilo_env.timing import steps_of
 
 __all__ = ["CBPT", "CBPTParams", "random_walk"]
 
@@ -27,30 +28,50 @@ def random_walk(u: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class CBPTParams:
-    """Consensus-based phototaxis [paper; FW]. Light quantities in sensor units, times in
-    control steps."""
+    """Consensus-based phototaxis [paper; FW]. Light quantities in sensor units, durations in
+    seconds, converted to control steps of ``dt_s`` by :func:`kilo_env.timing.steps_of`."""
 
     stop_band: float = 50.0
     """Stop and stay while ``|s - ref| <`` this [FW: 50]."""
     change_threshold: float = 20.0
     """The light "really changed" when ``|s - s_last| >`` this [FW: 20]."""
-    turn_steps: int = 2
-    """Length of every turn [steps] (FW: ~2 s; one step = dt_s = 1 s by default)."""
-    forward_after_turn_steps: int = 1
-    """Forward steps that follow the turn made because the error rose ("turn right, then go
-    forward") [FW: a forward burst after the turn]."""
-    lost_steps: int = 40
-    """Consecutive unchanged-light forward steps before a random turn [FW: 40]."""
+    turn_s: float = 2.0
+    """Length of every turn [s] [FW: ~2 s]."""
+    forward_after_turn_s: float = 0.2
+    """Forward motion that follows the turn made because the error rose ("turn right, then go
+    forward") [s] [FW: one forward burst of 200 ms]; at least one step."""
+    lost_s: float = 8.0
+    """Unchanged-light forward motion before a random turn [s] [FW: 40 unchanged steps, each
+    a forward burst of 200 ms]."""
     p_turn_right: float = 180.0 / 256.0
     """Probability that the random turn goes right (else left) [FW: byte draw < 180]."""
+    dt_s: float = 1.0
+    """The env's control step [s]: one CBPT decision per step."""
 
     def __post_init__(self) -> None:
         number_at_least("stop_band", self.stop_band, 0)
         number_at_least("change_threshold", self.change_threshold, 0)
-        int_at_least("turn_steps", self.turn_steps, 1)
-        int_at_least("forward_after_turn_steps", self.forward_after_turn_steps, 0)
-        int_at_least("lost_steps", self.lost_steps, 1)
+        number_above("turn_s", self.turn_s, 0)
+        number_at_least("forward_after_turn_s", self.forward_after_turn_s, 0)
+        number_above("lost_s", self.lost_s, 0)
         number_in("p_turn_right", self.p_turn_right, 0.0, 1.0)
+        number_above("dt_s", self.dt_s, 0)
+
+    @property
+    def turn_steps(self) -> int:
+        """Control steps of every turn."""
+        return steps_of(self.turn_s, self.dt_s)
+
+    @property
+    def forward_after_turn_steps(self) -> int:
+        """Forward control steps after the turn made because the error rose."""
+        return steps_of(self.forward_after_turn_s, self.dt_s,
+                        minimum=1 if self.forward_after_turn_s > 0 else 0)
+
+    @property
+    def lost_steps(self) -> int:
+        """Unchanged-light forward control steps before a random turn."""
+        return steps_of(self.lost_s, self.dt_s)
 
 
 class CBPT:
@@ -62,10 +83,12 @@ class CBPT:
     1. if a turn is under way it continues (then the forward steps that follow it);
     2. else if ``e = |s - ref| < stop_band``: STOP;
     3. else if ``|s - s_last| > change_threshold``: remember ``s``; FORWARD if ``e`` fell
-       below the last remembered error, else RIGHT for ``turn_steps`` steps then FORWARD for
-       ``forward_after_turn_steps``; remember ``e``; the unchanged count restarts;
-    4. else FORWARD and count; once ``lost_steps`` such steps were counted, a random turn
-       (RIGHT with ``p_turn_right`` else LEFT) for ``turn_steps`` steps, and the count restarts.
+       below the last remembered error, else RIGHT for ``turn_s`` then FORWARD for
+       ``forward_after_turn_s``; remember ``e``; the unchanged count restarts;
+    4. else FORWARD and count; after ``lost_s`` of such steps, a random turn (RIGHT with
+       ``p_turn_right`` else LEFT) for ``turn_s``, and the count restarts.
+
+    (Durations in seconds, as control steps of ``params.dt_s``: one decision per step.)
 
     A robot's first active step after :meth:`start` remembers its current ``s`` and ``e``.
     """
@@ -73,6 +96,9 @@ class CBPT:
     def __init__(self, params: CBPTParams, n: int):
         self.params = params
         self.n = n
+        self._turn_steps = params.turn_steps
+        self._forward_steps = params.forward_after_turn_steps
+        self._lost_steps = params.lost_steps
         self.fresh = np.ones(n, dtype=bool)
         self.s_last = np.zeros(n)
         self.e_last = np.zeros(n)
@@ -116,13 +142,13 @@ class CBPT:
         worse = changed & ~better
         motion[better] = Motion.FORWARD
         motion[worse] = Motion.RIGHT
-        self._begin_turn(worse, Motion.RIGHT, p.forward_after_turn_steps)
+        self._begin_turn(worse, Motion.RIGHT, self._forward_steps)
         self.s_last[changed] = s[changed]
         self.e_last[changed] = e[changed]
         self.unchanged[changed] = 0
 
         same = decide & ~changed
-        lost = same & (self.unchanged >= p.lost_steps)
+        lost = same & (self.unchanged >= self._lost_steps)
         walk_on = same & ~lost
         motion[walk_on] = Motion.FORWARD
         self.unchanged[walk_on] += 1
@@ -133,7 +159,7 @@ class CBPT:
         return motion
 
     def _begin_turn(self, robots: np.ndarray, motion, forward_steps: int) -> None:
-        """The current step is the first of ``turn_steps`` turning steps."""
-        self.turn_left[robots] = self.params.turn_steps - 1
+        """The current step is the first of the turn's steps."""
+        self.turn_left[robots] = self._turn_steps - 1
         self.turn_motion[robots] = np.broadcast_to(motion, (self.n,))[robots]
         self.forward_left[robots] = forward_steps

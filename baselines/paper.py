@@ -67,6 +67,7 @@ from kilo_env.baselines.obs import ObsView, SlotIndex
 from kilo_env.baselines.policy import check_observations, policy_rng
 from kilo_env.checks import int_at_least, number_above, number_at_least
 from kilo_env.observation import ObservationLayout
+from kilo_env.timing import steps_of
 
 __all__ = ["DISTANCE_RULES", "WEIGHTS", "PaperController", "PaperParams", "Phase", "Signal"]
 
@@ -110,9 +111,16 @@ class PaperParams:
     r_comm_mm: float = 100.0
     """The env's ``r_comm_m`` in mm: the observation's distances are divided by it."""
     dt_s: float = 1.0
-    """The env's control step [s] (used only for the consensus timing)."""
+    """The env's control step [s]: every duration below is converted to steps of it
+    (:func:`kilo_env.timing.steps_of`)."""
+    walk_period_s: float = 1.0
+    """How often the dispersion rule decides [s] [FW: about every 32 ticks, ~1 s]; between
+    decisions a walking robot keeps its motion, and a decision uses what was heard since the
+    last one (the nearest distance, or with the "last" rule the latest)."""
     init_samples: int = 20
     """Own samples averaged to initialise the estimate [FW: 20]."""
+    sample_period_s: float = 1.0
+    """Time between those samples [s] (this project: one per second, as at ``dt_s = 1``)."""
     consensus_iterations: int = 100
     """Averaging iterations before phototaxis [paper: t_comm = 100]."""
     consensus_period_s: float = 1.25
@@ -126,12 +134,14 @@ class PaperParams:
     """CBPT: stop while ``|light - estimate| <`` this [sensor units] [FW: 50]."""
     change_threshold: float = 20.0
     """CBPT: light change that counts as a change [sensor units] [FW: 20]."""
-    turn_steps: int = 2
-    """CBPT: steps of every turn [FW: ~2 s]."""
-    forward_after_turn_steps: int = 1
-    """CBPT: forward steps after the turn made because the error rose."""
-    lost_steps: int = 40
-    """CBPT: unchanged steps before a random turn [FW: 40]."""
+    turn_s: float = 2.0
+    """CBPT: every turn [s] [FW: ~2 s]."""
+    forward_after_turn_s: float = 0.2
+    """CBPT: forward motion after the turn made because the error rose [s] [FW: one 200 ms
+    burst]; at least one step."""
+    lost_s: float = 8.0
+    """CBPT: unchanged-light forward motion before a random turn [s] [FW: 40 unchanged
+    steps of 200 ms bursts]."""
     p_turn_right: float = 180.0 / 256.0
     """CBPT: probability that the random turn goes right [FW: 180/256]."""
     dispersion_only: bool = False
@@ -140,7 +150,8 @@ class PaperParams:
     closer than the threshold) for the whole episode; the estimate tracks the latest sample."""
 
     def __post_init__(self) -> None:
-        for name in ("threshold_mm", "r_comm_mm", "dt_s", "consensus_period_s"):
+        for name in ("threshold_mm", "r_comm_mm", "dt_s", "consensus_period_s",
+                     "walk_period_s", "sample_period_s"):
             number_above(name, getattr(self, name), 0)
         if self.distance_rule not in DISTANCE_RULES:
             raise ValueError(f"distance_rule must be one of {DISTANCE_RULES}, "
@@ -160,10 +171,11 @@ class PaperParams:
         return CBPTParams(
             stop_band=self.stop_band,
             change_threshold=self.change_threshold,
-            turn_steps=self.turn_steps,
-            forward_after_turn_steps=self.forward_after_turn_steps,
-            lost_steps=self.lost_steps,
+            turn_s=self.turn_s,
+            forward_after_turn_s=self.forward_after_turn_s,
+            lost_s=self.lost_s,
             p_turn_right=self.p_turn_right,
+            dt_s=self.dt_s,
         )
 
     @classmethod
@@ -227,6 +239,15 @@ class PaperController:
         self.iterations = np.zeros(n, dtype=np.int64)
         self.credit_s = np.zeros(n)
         self.cbpt = CBPT(self.params.cbpt(), n)
+        p = self.params
+        self._walk_steps = steps_of(p.walk_period_s, p.dt_s)
+        self._sample_steps = steps_of(p.sample_period_s, p.dt_s)
+        self._t = 0  # control steps since reset
+        self._walk_motion = np.full(n, int(Motion.STOP), dtype=np.int64)
+        # what was heard since the last dispersion decision
+        self._heard_acc = np.zeros(n, dtype=bool)
+        self._d_acc = np.full(n, np.inf)
+        self._dispersing_acc = np.zeros(n, dtype=bool)
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         p, n = self.params, self.n_agents
@@ -239,11 +260,27 @@ class PaperController:
             d = v.nearest_distance_mm()
         else:
             d = v.random_present_distance_mm(u[:, 2])
-        heard = v.heard_any
-        close = heard & (d < p.threshold_mm)
-        far = heard & ~close
+        heard_now = v.heard_any
         nb_dispersing = v.hears_signal(Signal.DISPERSING)
         nb_not_sharing = (v.nb_present & (v.nb_signal != Signal.SHARING)).any(axis=1)
+        # the dispersion rule decides once per walk period on what was heard since the last
+        # decision (with a period of one step: exactly this step's messages)
+        self._heard_acc |= heard_now
+        if p.distance_rule == "nearest":
+            self._d_acc = np.where(heard_now, np.minimum(self._d_acc, d), self._d_acc)
+        else:
+            self._d_acc = np.where(heard_now, d, self._d_acc)
+        self._dispersing_acc |= nb_dispersing
+        decide = self._t % self._walk_steps == 0
+        self._t += 1
+        heard = self._heard_acc & decide
+        close = heard & (self._d_acc < p.threshold_mm)
+        far = heard & ~close
+        dispersing_heard = self._dispersing_acc
+        if decide:
+            self._heard_acc = np.zeros(n, dtype=bool)
+            self._d_acc = np.full(n, np.inf)
+            self._dispersing_acc = np.zeros(n, dtype=bool)
 
         phase0 = self._phase
         phase = phase0.copy()
@@ -256,9 +293,13 @@ class PaperController:
         phase[move] = Phase.DISPERSING
         self.samples_taken[move] = 0
         self.iterations[move] = 0
-        motion[move] = random_walk(u[:, 0])[move]
+        if decide:
+            self._walk_motion = np.where(move, random_walk(u[:, 0]), int(Motion.STOP))
+        else:  # between decisions a walking robot keeps its motion
+            move = (phase0 == Phase.DISPERSING) & (self._walk_motion != Motion.STOP)
+        motion[move] = self._walk_motion[move]
         phase[dw & far & (phase0 == Phase.DISPERSING)] = Phase.WAITING
-        start = dw & far & (phase0 == Phase.WAITING) & ~nb_dispersing
+        start = dw & far & (phase0 == Phase.WAITING) & ~dispersing_heard
         if p.dispersion_only:
             start[:] = False
         phase[start] = np.where(self.samples_taken[start] < p.init_samples,
@@ -272,6 +313,8 @@ class PaperController:
 
         # --- initial samples ---
         init = phase == Phase.INIT_SAMPLES
+        if self._sample_steps > 1:  # one sample per sample period
+            init &= (self._t - 1) % self._sample_steps == 0
         update[init] = np.where(self.samples_taken[init] == 0, Update.SAMPLE_RESTART,
                                 Update.SAMPLE_MEAN)
         self.samples_taken[init] += 1

@@ -39,6 +39,7 @@ LAYER_OF = {
     "kilo_env.rendering": "simulation",
     "kilo_env.sensing": "simulation",
     "kilo_env.stepper": "simulation",
+    "kilo_env.timing": "simulation",
     # task: what a learner sees and is paid
     "kilo_env.env_config": "task",
     "kilo_env.observation": "task",

@@ -208,22 +208,25 @@ def test_cbpt_error_fell_goes_forward(obs_builder):
     assert a[0, M] == Motion.RIGHT
 
 
-def test_cbpt_random_turn_after_40_unchanged_steps():
+@pytest.mark.parametrize("dt_s", [1.0, 0.5, 0.1])
+def test_cbpt_random_turn_after_8_s_unchanged_whatever_the_step(dt_s):
+    """The firmware's 40 unchanged 200 ms bursts: 8 s of unchanged forward motion, then a
+    ~2 s turn, at any control step."""
     n = 4000
-    cbpt = CBPT(CBPTParams(), n)
+    cbpt = CBPT(CBPTParams(dt_s=dt_s), n)
     rng = np.random.default_rng(0)
     everyone = np.ones(n, dtype=bool)
     s, ref = np.full(n, 700.0), np.full(n, 500.0)
-    for _ in range(40):  # the first step also remembers s; 40 unchanged forward steps
+    for _ in range(round(8.0 / dt_s)):  # the first step also remembers s
         m = cbpt.step(everyone, s, ref, rng.random(n))
         assert (m == Motion.FORWARD).all()
-    first = cbpt.step(everyone, s, ref, rng.random(n))
-    second = cbpt.step(everyone, s, ref, rng.random(n))
-    third = cbpt.step(everyone, s, ref, rng.random(n))
-    assert np.isin(first, [Motion.LEFT, Motion.RIGHT]).all()
-    np.testing.assert_array_equal(first, second)  # a 2-step turn
-    assert (third == Motion.FORWARD).all()  # count restarted
-    assert abs((first == Motion.RIGHT).mean() - 180 / 256) < 0.03
+    turn = [cbpt.step(everyone, s, ref, rng.random(n)) for _ in range(round(2.0 / dt_s))]
+    after = cbpt.step(everyone, s, ref, rng.random(n))
+    assert np.isin(turn[0], [Motion.LEFT, Motion.RIGHT]).all()
+    for m in turn[1:]:
+        np.testing.assert_array_equal(m, turn[0])  # one 2 s turn
+    assert (after == Motion.FORWARD).all()  # count restarted
+    assert abs((turn[0] == Motion.RIGHT).mean() - 180 / 256) < 0.03
 
 
 def test_phototaxis_holds_estimate_next_to_non_sharing_neighbour(obs_builder):
@@ -240,13 +243,19 @@ def test_phototaxis_holds_estimate_next_to_non_sharing_neighbour(obs_builder):
 
 def test_params_validation():
     for bad in ({"threshold_mm": -1.0}, {"distance_rule": "first"}, {"weights": "mine"},
-                {"init_samples": 0}, {"turn_steps": 0}, {"p_turn_right": 1.5},
-                {"consensus_period_s": 0.0}, {"lost_steps": 2.5}, {"r_comm_mm": float("nan")}):
+                {"init_samples": 0}, {"turn_s": 0}, {"p_turn_right": 1.5},
+                {"consensus_period_s": 0.0}, {"lost_s": -2.5}, {"r_comm_mm": float("nan")},
+                {"walk_period_s": 0.0}, {"sample_period_s": float("inf")},
+                {"forward_after_turn_s": -0.2}, {"dt_s": 0.0}):
         with pytest.raises(ValueError):
             PaperParams(**bad)
     p = PaperParams()
     assert (p.threshold_mm, p.init_samples, p.consensus_iterations, p.stop_band,
-            p.change_threshold, p.turn_steps, p.lost_steps) == (60.0, 20, 100, 50.0, 20.0, 2, 40)
+            p.change_threshold, p.turn_s, p.lost_s) == (60.0, 20, 100, 50.0, 20.0, 2.0, 8.0)
+    cb = p.cbpt()  # at dt_s = 1: a 2-step turn, 1 forward step, lost after 8 steps
+    assert (cb.turn_steps, cb.forward_after_turn_steps, cb.lost_steps) == (2, 1, 8)
+    cb = PaperParams(dt_s=0.1).cbpt()  # the same times at dt_s = 0.1
+    assert (cb.turn_steps, cb.forward_after_turn_steps, cb.lost_steps) == (20, 2, 80)
     assert p.p_turn_right == 180 / 256 and p.distance_rule == "nearest" and p.weights == "paper"
     with pytest.raises(ValueError):
         PaperController(layout="not a layout")
