@@ -3,31 +3,16 @@ periodic atomic checkpoints."""
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from stable_baselines3.common.callbacks import BaseCallback
 
-LOGGED_METRICS = (
-    "accuracy_error_norm",
-    "trueness_error_norm",
-    "precision_error_norm",
-    "spatial_accuracy_error_norm",
-    "spatial_trueness_error_norm",
-    "spatial_precision_error_norm",
-    "coordinate_accuracy_error",
-    "giant_component",
-    "robots_lost",
-    "robots_in_roi",
-    "coverage_area_m2",
-    "mean_degree",
-    "n_components",
-)
-"""Final-step metrics of every finished episode logged under ``episode/`` (mean over the
-swarms that finished during the rollout); fractions of robots kept are added as
-``episode/kept_giant_fraction`` and ``episode/kept_roi_fraction``."""
+from kilo_env.training.common import LOGGED_METRICS, WallClock
+
+__all__ = ["LOGGED_METRICS", "CheckpointCallback", "EpisodeMetricsCallback",
+           "ProgressBarCallback", "WallClock"]
 
 
 class EpisodeMetricsCallback(BaseCallback):
@@ -125,14 +110,3 @@ class CheckpointCallback(BaseCallback):
             self.save()
             self._next = (int(self.model.num_timesteps) // self.every + 1) * self.every
         return True
-
-
-class WallClock:
-    """Robot-independent wall time of a run, carried over across resumes."""
-
-    def __init__(self, offset_s: float = 0.0):
-        self.offset_s = offset_s
-        self._t0 = time.perf_counter()
-
-    def elapsed(self) -> float:
-        return self.offset_s + time.perf_counter() - self._t0

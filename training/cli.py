@@ -105,30 +105,66 @@ def _config_or_none(args: argparse.Namespace):
         return None
 
 
+def _missing_extra(what: str, err: ImportError) -> int:
+    """Print the one line that says which extra to install; exit status 2. Re-raises an
+    ImportError that is not a missing optional dependency (a genuine bug)."""
+    from kilo_env.training.common import missing_module, training_extra_message
+
+    if missing_module(err) is None:
+        raise err
+    print(training_extra_message(what, err), file=sys.stderr)
+    return 2
+
+
 def run_train(args: argparse.Namespace) -> int:
-    from kilo_env.training.train import TrainingInterrupted, train
+    try:
+        from kilo_env.training.train import TrainingInterrupted, train
+    except ImportError as err:
+        return _missing_extra("kilo-env train", err)
 
     config = _config_or_none(args)
     if config is None:
         return 2
     return run_training(
         lambda: train(config, args.out, resume=args.resume, progress=not args.no_progress),
-        TrainingInterrupted, args.out, f"trained {config.total_steps} agent-steps")
+        TrainingInterrupted, args.out, _trained_message)
 
 
-def run_training(start, interrupted: type[BaseException], out, done: str) -> int:
-    """Run ``start()`` as a command: exit 130 with a resume hint when ``interrupted`` is
-    raised, 2 with the message on ValueError, 0 after printing ``done`` and the wall time."""
+def _trained_message(written: Path) -> str:
+    from kilo_env.training.checkpoint import SUMMARY_FILE, read_json
+
+    summary = read_json(Path(written).parent / SUMMARY_FILE) or {}
+    steps = summary.get("num_timesteps")
+    return f"trained to {steps:,} agent-steps" if isinstance(steps, int) else "trained"
+
+
+def run_training(start, interrupted: type[BaseException], out, done) -> int:
+    """Run ``start()`` as a command: exit 130 with a resume hint when ``interrupted`` (or a
+    KeyboardInterrupt) is raised, 2 with the message on ValueError / TypeError, 1 on OSError,
+    0 after printing ``done`` (a string, or a function of the written path) and the wall
+    time. The path ``start()`` returns must exist: it is printed as written."""
     t0 = time.perf_counter()
     try:
         written = start()
     except interrupted as stop:
         print(f"kilo-env train: {stop}; continue with --resume --out {out}", file=sys.stderr)
         return 130
-    except ValueError as err:
+    except KeyboardInterrupt:
+        print(f"kilo-env train: interrupted; the newest complete checkpoint is kept; continue "
+              f"with --resume --out {out}", file=sys.stderr)
+        return 130
+    except (ValueError, TypeError) as err:
         print(f"kilo-env train: error: {err}", file=sys.stderr)
         return 2
-    print(f"{done} in {time.perf_counter() - t0:.0f} s; wrote {written}")
+    except OSError as err:  # --out not writable, disk full, ...: the last checkpoint is intact
+        print(f"kilo-env train: error: {err}", file=sys.stderr)
+        return 1
+    if written is None or not Path(written).exists():
+        print(f"kilo-env train: error: the run ended but {written} was not written",
+              file=sys.stderr)
+        return 1
+    message = done(written) if callable(done) else done
+    print(f"{message} in {time.perf_counter() - t0:.0f} s; wrote {written}")
     return 0
 
 
@@ -156,9 +192,15 @@ def run_rllib_train(args: argparse.Namespace) -> int:
     try:
         import ray  # noqa: F401
         import ray.rllib  # noqa: F401
-    except ImportError:
-        print("kilo-env train: error: --backend rllib needs Ray RLlib: pip install -e "
-              "'.[training,scale]'", file=sys.stderr)
+    except ImportError as err:
+        print(f"kilo-env train: error: --backend rllib needs Ray RLlib: pip install "
+              f"'kilo_env[scale]' ({err.name} is not installed)", file=sys.stderr)
+        return 2
+    try:
+        import torch  # noqa: F401
+    except ImportError as err:
+        print(f"kilo-env train: error: --backend rllib needs torch (RLlib's PPO runs on it): "
+              f"pip install torch ({err.name} is not installed)", file=sys.stderr)
         return 2
     try:
         env_runners = int_at_least("--env-runners", getattr(args, "env_runners", 0) or 0, 0)
@@ -171,8 +213,7 @@ def run_rllib_train(args: argparse.Namespace) -> int:
     return run_training(
         lambda: train_rllib(config, args.out, resume=args.resume, progress=not args.no_progress,
                             env_runners=env_runners, address=getattr(args, "address", None)),
-        TrainingInterruptedRLlib, args.out,
-        f"trained {config.total_steps} agent-steps with RLlib")
+        TrainingInterruptedRLlib, args.out, _trained_message)
 
 
 # ---------------------------------------------------------------------------------- compare
@@ -217,6 +258,13 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
 
 
 def run_compare(args: argparse.Namespace) -> int:
+    try:
+        return _run_compare(args)
+    except ImportError as err:  # a ppo:PATH model without the training extra
+        return _missing_extra("kilo-env compare --ppo", err)
+
+
+def _run_compare(args: argparse.Namespace) -> int:
     from kilo_env.training import compare
 
     if getattr(args, "suite", None):

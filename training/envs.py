@@ -6,27 +6,11 @@ from __future__ import annotations
 import numpy as np
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper, VecMonitor, VecNormalize
 
+from kilo_env.training.common import CLOCK_SLOT, transform_observations
 from kilo_env.training.config import TrainConfig
 from kilo_env.vec_env import KiloVecEnv
 
-CLOCK_SLOT = 3
-"""Index of the clock in the observation vector (see kilo_env.observation)."""
-
-
-def transform_observations(obs: np.ndarray, clock: str, horizon_s: float,
-                           clock_horizon_s: float) -> np.ndarray:
-    """The observations as the policy sees them (a new array): the clock slot masked
-    (``"mask"``), rescaled to robot time / ``clock_horizon_s`` (``"absolute"``) or kept
-    (``"episode"``). ``horizon_s``: the env's episode length in robot time."""
-    out = np.array(obs, dtype=np.float32, copy=True)
-    if clock == "mask":
-        out[..., CLOCK_SLOT] = 0.0
-    elif clock == "absolute":
-        out[..., CLOCK_SLOT] = np.minimum(out[..., CLOCK_SLOT] * (horizon_s / clock_horizon_s),
-                                          1.0)
-    elif clock != "episode":
-        raise ValueError(f"unknown clock mode {clock!r}")
-    return out
+__all__ = ["CLOCK_SLOT", "PolicyView", "make_stage_env", "transform_observations"]
 
 
 class PolicyView(VecEnvWrapper):

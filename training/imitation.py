@@ -22,6 +22,7 @@ control steps of ``S`` env slots.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -70,10 +71,17 @@ class _EnvView:
         self.horizon_s = base.horizon_s
 
 
-def collect(env: Any, teacher: str = "paper", rounds: int = 1, seed: int = 0) -> Rollouts:
+def _check_stop(should_stop: Callable[[], bool] | None) -> None:
+    if should_stop is not None and should_stop():
+        raise KeyboardInterrupt
+
+
+def collect(env: Any, teacher: str = "paper", rounds: int = 1, seed: int = 0,
+            should_stop: Callable[[], bool] | None = None) -> Rollouts:
     """Play ``rounds`` whole episodes of every swarm of ``env`` (a training env from
     :func:`kilo_env.training.envs.make_stage_env`) with the scripted ``teacher`` acting for
-    every robot from its raw observation."""
+    every robot from its raw observation. ``should_stop``: polled every step; KeyboardInterrupt
+    once it returns True (a Ctrl-C of the training run)."""
     from kilo_env.training.envs import PolicyView
 
     view = env.venv.venv if not isinstance(env.venv, PolicyView) else env.venv
@@ -93,6 +101,7 @@ def collect(env: Any, teacher: str = "paper", rounds: int = 1, seed: int = 0) ->
     for r in range(rounds):
         policy.reset(int(np.random.SeedSequence([seed, r]).generate_state(1)[0]), s)
         for _ in range(steps):
+            _check_stop(should_stop)
             actions = policy.act(raw)
             obs_all[t] = view._view(raw)
             act_all[t] = actions
@@ -115,10 +124,11 @@ def _discounted(rewards: np.ndarray, dones: np.ndarray, gamma: float) -> np.ndar
 
 
 def clone(model: Any, env: Any, data: Rollouts, epochs: int = 4, batch_size: int = 8192,
-          learning_rate: float = 1e-3, seed: int = 0, progress: bool = False
-          ) -> ImitationResult:
+          learning_rate: float = 1e-3, seed: int = 0, progress: bool = False,
+          should_stop: Callable[[], bool] | None = None) -> ImitationResult:
     """Fit ``model``'s actor to ``data``'s actions and its critic to the returns; set
-    ``env``'s (VecNormalize) statistics from ``data`` first."""
+    ``env``'s (VecNormalize) statistics from ``data`` first. ``should_stop``: polled every
+    minibatch (see :func:`collect`)."""
     import torch
 
     obs = data.obs.reshape(-1, data.obs.shape[-1])
@@ -145,6 +155,7 @@ def clone(model: Any, env: Any, data: Rollouts, epochs: int = 4, batch_size: int
         order = rng.permutation(n)
         tot_p = tot_v = 0.0
         for lo in range(0, n, batch_size):
+            _check_stop(should_stop)
             idx = torch.as_tensor(order[lo:lo + batch_size])
             values, log_prob, _ = policy.evaluate_actions(obs_t[idx], act_t[idx])
             p_loss = -log_prob.mean()
@@ -188,9 +199,10 @@ def _bar(total: int, enabled: bool):
 
 
 def warm_start(model: Any, env: Any, teacher: str = "paper", rounds: int = 2, epochs: int = 6,
-               learning_rate: float = 1e-3, seed: int = 0, progress: bool = False
-               ) -> ImitationResult:
+               learning_rate: float = 1e-3, seed: int = 0, progress: bool = False,
+               should_stop: Callable[[], bool] | None = None) -> ImitationResult:
     """:func:`collect` then :func:`clone`: the whole warm start of a fresh run."""
-    data = collect(env, teacher, rounds, seed)
+    data = collect(env, teacher, rounds, seed, should_stop=should_stop)
     return clone(model, env, data, epochs=epochs, batch_size=model.batch_size,
-                 learning_rate=learning_rate, seed=seed, progress=progress)
+                 learning_rate=learning_rate, seed=seed, progress=progress,
+                 should_stop=should_stop)

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import os
 import re
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -27,12 +28,17 @@ from kilo_env.training.checkpoint import (
     CONFIG_FILE,
     MODEL_FILE,
     NORMALIZE_FILE,
+    load_model,
     load_normalize_stats,
 )
+from kilo_env.training.common import (
+    missing_module,
+    training_extra_message,
+    transform_observations,
+)
 from kilo_env.training.config import SAMPLING_MODES, TrainConfig
-from kilo_env.training.envs import transform_observations
 
-__all__ = ["SAMPLING_MODES", "PPOPolicy", "resolve_run_files"]
+__all__ = ["SAMPLING_MODES", "PPOPolicy", "normalize_path_of", "resolve_run_files"]
 
 SAMPLING_STREAM = 0x5A
 """Seed stream of a policy's action sampling (its own generator, seeded by ``reset``)."""
@@ -48,11 +54,19 @@ def resolve_run_files(path: str | os.PathLike) -> tuple[Path, Path | None, Path 
         path = path.with_suffix(".zip")
     if not path.is_file():
         raise ValueError(f"no PPO model at {path} (give a run directory or a model .zip)")
-    match = re.fullmatch(r"model_(\d+)\.zip", path.name)
-    norm = path.parent / (f"vecnormalize_{match.group(1)}.pkl" if match else NORMALIZE_FILE)
+    norm = normalize_path_of(path)
     config = next((p for p in (path.parent / CONFIG_FILE, path.parent.parent / CONFIG_FILE)
                    if p.is_file()), None)
     return path, norm if norm.is_file() else None, config
+
+
+def normalize_path_of(model_path: Path) -> Path:
+    """Where the VecNormalize statistics of ``model_path`` are (or would be):
+    ``vecnormalize_<steps>.pkl`` beside a checkpoint ``model_<steps>.zip``, else
+    ``vecnormalize.pkl`` beside the model."""
+    match = re.fullmatch(r"model_(\d+)\.zip", model_path.name)
+    return model_path.parent / (f"vecnormalize_{match.group(1)}.pkl" if match
+                                else NORMALIZE_FILE)
 
 
 def check_n_agents(n_agents: Any) -> int:
@@ -107,17 +121,47 @@ class PPOPolicy(SavedPolicy):
     def __init__(self, path: str | os.PathLike, layout: ObservationLayout | None = None,
                  horizon_s: float | None = None, deterministic: bool | None = None,
                  torch_threads: int | None = 1, sampling: str | None = None):
-        import torch
-        from stable_baselines3 import PPO
+        try:
+            import stable_baselines3  # noqa: F401
+            import torch
+        except ImportError as err:
+            if missing_module(err) is None:
+                raise
+            raise ImportError(training_extra_message("a ppo:PATH policy", err),
+                              name=err.name) from None
 
         if torch_threads is not None:
             torch.set_num_threads(int(torch_threads))
         model_path, norm_path, config_path = resolve_run_files(path)
         self.path = model_path
-        self.model = PPO.load(model_path, device="cpu")
-        self.normalize = load_normalize_stats(norm_path) if norm_path is not None else None
         self.train_config = TrainConfig.load(config_path) if config_path is not None else None
-        self.obs_dim = int(self.model.observation_space.shape[0])
+        cfg = self.train_config
+        if norm_path is None and cfg is not None and cfg.norm_obs:
+            raise ValueError(
+                f"{normalize_path_of(model_path)} is missing: {config_path} says the model "
+                f"{model_path} was trained on normalised observations (norm_obs), and without "
+                "the statistics it would act on observations it never saw; copy the .pkl "
+                "beside the model")
+        self.model = load_model(model_path)
+        if norm_path is None and cfg is None:
+            warnings.warn(f"no {CONFIG_FILE} and no {NORMALIZE_FILE} beside {model_path}: "
+                          "running the model on unnormalised observations (right only if it "
+                          "was trained without VecNormalize)", stacklevel=3)
+        self.normalize = load_normalize_stats(norm_path) if norm_path is not None else None
+        obs_space = self.model.observation_space
+        if getattr(obs_space, "shape", None) is None or len(obs_space.shape) != 1:
+            raise ValueError(f"{model_path} takes observations of shape "
+                             f"{getattr(obs_space, 'shape', None)}, not a kilo_env "
+                             "observation vector")
+        self.obs_dim = int(obs_space.shape[0])
+        if getattr(self.model.action_space, "nvec", None) is None:
+            raise ValueError(f"{model_path} acts in {self.model.action_space}, not kilo_env's "
+                             "MultiDiscrete actions")
+        if self.normalize is not None and np.shape(self.normalize.obs_rms.mean) != (
+                self.obs_dim,):
+            raise ValueError(f"{norm_path} holds statistics of "
+                             f"{np.shape(self.normalize.obs_rms.mean)} observations, the model "
+                             f"{model_path} takes {self.obs_dim}")
         if layout is not None and layout.size != self.obs_dim:
             raise ValueError(f"the model at {model_path} takes {self.obs_dim} observation "
                              f"values, the env gives {layout.size} (n_signals / "

@@ -158,11 +158,11 @@ def _write_checkpoint(run_dir: Path, algo: Any, steps: int, stage: int, wall: fl
 
     ckpt = run_dir / CHECKPOINT_DIR
     name = f"{CHECKPOINT_PREFIX}{steps:010d}"
-    tmp = ckpt / f".{name}.tmp"
-    shutil.rmtree(tmp, ignore_errors=True)
-    algo.save_to_path(str(tmp.resolve()))
-    shutil.rmtree(ckpt / name, ignore_errors=True)
-    tmp.rename(ckpt / name)
+    if not (ckpt / name).is_dir():  # the same steps: the same state, already saved whole
+        tmp = ckpt / f".{name}.tmp"
+        shutil.rmtree(tmp, ignore_errors=True)
+        algo.save_to_path(str(tmp.resolve()))
+        tmp.rename(ckpt / name)
     write_json(ckpt / LATEST_FILE, {"num_timesteps": int(steps), "stage": int(stage),
                                     "model": name, "vecnormalize": "",
                                     "wall_time_s": float(wall), "backend": "rllib"})
@@ -179,8 +179,17 @@ def _read_latest(run_dir: Path) -> dict[str, Any] | None:
     path = run_dir / CHECKPOINT_DIR / LATEST_FILE
     if not path.is_file():
         return None
-    data = json.loads(path.read_text())
-    return data if data.get("backend") == "rllib" else None
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ValueError(f"{path} is unreadable ({err})") from None
+    if not isinstance(data, dict) or data.get("backend") != "rllib":
+        raise ValueError(f"{path} is not a checkpoint of --backend rllib (resume a run of the "
+                         "default backend without --backend rllib)")
+    folder = run_dir / CHECKPOINT_DIR / str(data.get("model", ""))
+    if not data.get("model") or not folder.is_dir():
+        raise ValueError(f"{path} names {folder}, which does not exist")
+    return data
 
 
 def _log(logger: Any, result: dict[str, Any], steps: int, stage: int, iteration: int,
@@ -226,16 +235,67 @@ def train_rllib(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     the final checkpoint folder ``DIR/rllib``. ``env_runners``: remote env runners (0:
     sample in this process); ``address``: a Ray cluster (default: the Ray already
     initialised in this process, or a new local one). Raises
-    :class:`TrainingInterruptedRLlib` after checkpointing on Ctrl-C / SIGTERM."""
-    import torch
-    from stable_baselines3.common.logger import configure
-    from tqdm import tqdm
+    :class:`TrainingInterruptedRLlib` after checkpointing on Ctrl-C / SIGTERM.
 
-    from kilo_env.training.callbacks import WallClock
-    from kilo_env.training.checkpoint import CHECKPOINT_DIR, CONFIG_FILE, SUMMARY_FILE, write_json
+    Needs Ray RLlib and torch; stable-baselines3 only for the TensorBoard / progress.csv
+    logs (without it the run logs nothing, saying so). Holds ``DIR/.lock`` and removes the
+    temporary checkpoint folders a killed run left, as the SB3 path does."""
+    from kilo_env.training.checkpoint import remove_stale_temp_files, run_lock
+    from kilo_env.training.common import notice
 
+    config.validate()
     run_dir = Path(out_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
+    with run_lock(run_dir):
+        for path in remove_stale_temp_files(run_dir):
+            notice(f"removed {path} (left by a run killed while writing it)")
+        return _train_rllib(config, run_dir, resume, progress, tensorboard, env_runners,
+                            address)
+
+
+def _logger_or_none(run_dir: Path, tensorboard: bool) -> Any:
+    """SB3's logger (TensorBoard + progress.csv in ``DIR/tb``) if stable-baselines3 is
+    installed, else one that drops everything (saying so)."""
+    from kilo_env.training.common import missing_module, notice
+
+    try:
+        from stable_baselines3.common.logger import configure
+    except ImportError as err:
+        if missing_module(err) is None:
+            raise
+        notice(f"no TensorBoard / progress.csv logs: they need stable-baselines3 "
+               f"({err.name} is not installed; pip install 'kilo_env[training]')")
+        return _NullLogger()
+    if not tensorboard:
+        return configure(None, [])
+    try:
+        return configure(str(run_dir / "tb"), ["tensorboard", "csv"])
+    except (AssertionError, ImportError):  # SB3 asserts that tensorboard is installed
+        notice("tensorboard is not installed: logging progress.csv only")
+        return configure(str(run_dir / "tb"), ["csv"])
+
+
+class _NullLogger:
+    """The part of SB3's Logger that :func:`_log` uses, doing nothing."""
+
+    def record(self, key: str, value: Any, exclude: Any = None) -> None:
+        pass
+
+    def dump(self, step: int = 0) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _train_rllib(config: TrainConfig, run_dir: Path, resume: bool, progress: bool,
+                 tensorboard: bool, env_runners: int, address: str | None) -> Path:
+    import torch
+    from tqdm import tqdm
+
+    from kilo_env.training.checkpoint import CHECKPOINT_DIR, CONFIG_FILE, SUMMARY_FILE, write_json
+    from kilo_env.training.common import WallClock
+
     state = _read_latest(run_dir) if resume else None
     save_for_run(config, run_dir, resume, CONFIG_FILE)
     torch.set_num_threads(config.torch_threads)
@@ -247,10 +307,7 @@ def train_rllib(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     if state:
         algo.restore_from_path(str((run_dir / CHECKPOINT_DIR / state["model"]).resolve()))
     clock = WallClock(float(state["wall_time_s"]) if state else 0.0)
-    if tensorboard:
-        logger = configure(str(run_dir / "tb"), ["tensorboard", "csv"])
-    else:
-        logger = configure(None, [])
+    logger = _logger_or_none(run_dir, tensorboard)
     bar = tqdm(total=config.total_steps, initial=steps, unit="step", unit_scale=True,
                desc="train (rllib)", disable=not progress, mininterval=2.0,
                dynamic_ncols=True, file=sys.stderr)

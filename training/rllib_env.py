@@ -45,7 +45,7 @@ class TrainingView(BaseParallelWrapper):
         self._ret_mean, self._ret_var, self._ret_count = 0.0, 1.0, 1e-4
 
     def _view(self, obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        from kilo_env.training.envs import transform_observations
+        from kilo_env.training.common import transform_observations
 
         if not obs:
             return obs
@@ -178,7 +178,7 @@ class EpisodeMetrics(RLlibCallback):
     def on_episode_end(self, *, episode: Any, env_runner: Any = None,
                        metrics_logger: Any = None, env: Any = None, env_index: int = 0,
                        rl_module: Any = None, **kwargs: Any) -> None:
-        from kilo_env.training.callbacks import LOGGED_METRICS
+        from kilo_env.training.common import LOGGED_METRICS
 
         if metrics_logger is None or env is None:
             return

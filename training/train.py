@@ -9,7 +9,16 @@ The loop, CleanRL-style in plain sight:
    PPO learn until the stage's share of the agent-steps is done;
 3. checkpoint every ``checkpoint_every`` agent-steps, at the end of every stage and on
    Ctrl-C / SIGTERM; ``resume=True`` continues from the newest checkpoint;
-4. write ``DIR/model.zip``, ``DIR/vecnormalize.pkl`` and ``DIR/train.json``.
+4. write ``DIR/model.zip``, ``DIR/vecnormalize.pkl`` and ``DIR/train.json`` (each atomically,
+   ``train.json`` last: it marks the final model complete).
+
+Faults: the process holds ``DIR/.lock`` (a second run in the same directory is refused);
+temporary files of writes a kill interrupted are removed at the next start; a fresh run
+refuses a directory with checkpoints (use ``resume``); ``resume`` falls back to the newest
+intact checkpoint when ``latest.json`` is broken, refuses (:class:`NothingToDo`) when the
+checkpoint already reaches ``total_steps``, and writes the final model from the checkpoint
+when a kill came between the last checkpoint and the final files; NaN / inf in the policy
+raise :class:`TrainingDiverged` with the last checkpoint kept.
 
 Determinism: the same config and seed give the same weights (SB3 seeds python, numpy, torch and
 the env; torch runs with a fixed number of threads; every stage's env is seeded from the run
@@ -39,30 +48,57 @@ from kilo_env.training.callbacks import (
     CheckpointCallback,
     EpisodeMetricsCallback,
     ProgressBarCallback,
-    WallClock,
 )
 from kilo_env.training.checkpoint import (
+    CHECKPOINT_DIR,
     CONFIG_FILE,
     MODEL_FILE,
     NORMALIZE_FILE,
     SUMMARY_FILE,
     CheckpointState,
+    copy_atomic,
+    existing_checkpoints,
+    load_model,
     load_normalize_stats,
-    read_checkpoint,
+    read_json,
+    remove_stale_temp_files,
+    resume_checkpoint,
+    run_lock,
     save_model,
     write_checkpoint,
     write_json,
 )
-from kilo_env.training.config import Stage, TrainConfig, save_for_run
+from kilo_env.training.common import WallClock, notice
+from kilo_env.training.config import Stage, TrainConfig, check_resume_config
 from kilo_env.training.envs import make_stage_env
 
 
 class TrainingInterrupted(Exception):
-    """Raised by :func:`train` after it checkpointed an interrupted run."""
+    """Raised by :func:`train` after it checkpointed an interrupted run (``state``), or when it
+    was interrupted before any PPO step (``state`` None: nothing was saved)."""
 
-    def __init__(self, state: CheckpointState):
-        super().__init__(f"interrupted at {state.num_timesteps} agent-steps; checkpoint written")
+    def __init__(self, state: CheckpointState | None):
+        if state is None:
+            msg = ("interrupted before the first PPO step of this session (set-up or warm "
+                   "start); nothing new to save")
+        else:
+            msg = f"interrupted at {state.num_timesteps} agent-steps; checkpoint written"
+        super().__init__(msg)
         self.state = state
+
+
+class NothingToDo(ValueError):
+    """``resume`` of a run whose checkpoint already reaches ``total_steps``."""
+
+
+class TrainingDiverged(ValueError):
+    """PPO's parameters or action distributions became NaN / inf (no checkpoint of them is
+    written; the previous one stays the newest)."""
+
+
+def _finite(model: PPO) -> bool:
+    """Are all of the policy's parameters finite?"""
+    return all(bool(torch.isfinite(p).all()) for p in model.policy.parameters())
 
 
 RESUME_STREAM = 1_000_000
@@ -148,17 +184,82 @@ def _stop_on_signals(stop: StopRequest) -> Iterator[None]:
 def train(config: TrainConfig, out_dir: str | Path, resume: bool = False,
           progress: bool = True, tensorboard: bool = True,
           callbacks: Sequence[BaseCallback] = ()) -> Path:
-    """Train, or with ``resume`` continue, the run in ``out_dir``; returns the model path.
+    """Train, or with ``resume`` continue, the run in ``out_dir``; returns the path of the
+    final model, which it has written.
 
     ``resume``: the config must equal the saved ``DIR/config.json`` except for
-    ``total_steps`` (a run may be extended or shortened). ``callbacks``: extra SB3 callbacks,
-    run after the built-in ones in every stage. Raises :class:`TrainingInterrupted` after
-    checkpointing on Ctrl-C or SIGTERM (see :class:`StopRequest`) or a KeyboardInterrupt.
+    ``total_steps`` (a run may be extended or shortened); it continues from the checkpoint
+    ``checkpoints/latest.json`` names (or, if that is broken, the newest intact one, saying
+    so). A resume whose checkpoint already reaches ``total_steps`` raises
+    :class:`NothingToDo` (a ValueError), unless the run reached its own ``total_steps`` but
+    was killed before it wrote the final model: then the final model is written from that
+    checkpoint. A fresh run (no ``resume``) refuses a directory that holds checkpoints.
+    Temporary files left by a run killed during a write are removed first. ``callbacks``:
+    extra SB3 callbacks, run after the built-in ones in every stage. Raises
+    :class:`TrainingInterrupted` after checkpointing on Ctrl-C or SIGTERM (see
+    :class:`StopRequest`) or a KeyboardInterrupt. ValueError / TypeError for a bad config.
     """
+    config.validate()  # again: a field may have been changed since construction
     run_dir = Path(out_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    state = read_checkpoint(run_dir) if resume else None
-    save_for_run(config, run_dir, resume, CONFIG_FILE)
+    with run_lock(run_dir):
+        for path in remove_stale_temp_files(run_dir):
+            notice(f"removed {path} (left by a run killed while writing it)")
+        state = None
+        if resume:
+            saved = check_resume_config(config, run_dir, CONFIG_FILE)
+            state = resume_checkpoint(run_dir, config.stage_bounds())
+            if state is None:
+                notice(f"no checkpoint in {run_dir / CHECKPOINT_DIR}; starting from step 0")
+            elif state.num_timesteps >= config.total_steps:
+                return _already_done(config, saved, run_dir, state)
+        else:
+            found = existing_checkpoints(run_dir)
+            if found:
+                raise ValueError(f"{run_dir} already holds checkpoints of a run ({found[-1]}): "
+                                 "continue it with --resume (resume=True), or choose another "
+                                 "--out")
+        config.save(run_dir / CONFIG_FILE)
+        return _run(config, run_dir, state, progress, tensorboard, callbacks)
+
+
+def _already_done(config: TrainConfig, saved: TrainConfig, run_dir: Path,
+                  state: CheckpointState) -> Path:
+    """A resume whose checkpoint reaches ``total_steps``: write the final model from it if the
+    run reached its own target but has no final model of that checkpoint (killed before it
+    was written), else :class:`NothingToDo`."""
+    ckpt = run_dir / CHECKPOINT_DIR
+    steps = state.num_timesteps
+    final = run_dir / MODEL_FILE
+    summary = read_json(run_dir / SUMMARY_FILE) or {}
+    if final.is_file() and summary.get("num_timesteps") == steps:
+        raise NothingToDo(
+            f"the run in {run_dir} is finished: it is at {steps:,} agent-steps, already >= "
+            f"total_steps {config.total_steps:,}; nothing to do (its model is {final}; pass a "
+            f"--total-steps above {steps:,} to train on)")
+    if config.total_steps != saved.total_steps:
+        raise NothingToDo(
+            f"checkpoint {ckpt / state.model} is at {steps:,} agent-steps, already >= "
+            f"total_steps {config.total_steps:,}; nothing to do (pass a --total-steps above "
+            f"{steps:,} to train on, or none to finish the run at its "
+            f"{saved.total_steps:,})")
+    copy_atomic(ckpt / state.model, final)
+    copy_atomic(ckpt / state.vecnormalize, run_dir / NORMALIZE_FILE)
+    write_json(run_dir / SUMMARY_FILE, {
+        "num_timesteps": int(steps),
+        "wall_time_s": float(state.wall_time_s),
+        "stage_bounds": config.stage_bounds(),
+        "torch_threads": config.torch_threads,
+        "final_from_checkpoint": state.model,
+    })
+    notice(f"checkpoint {ckpt / state.model} already reaches total_steps "
+           f"{config.total_steps:,} ({steps:,} agent-steps); wrote the final model from it")
+    return final
+
+
+def _run(config: TrainConfig, run_dir: Path, state: CheckpointState | None, progress: bool,
+         tensorboard: bool, callbacks: Sequence[BaseCallback]) -> Path:
+    """The training loop of :func:`train` (lock held, config saved)."""
     torch.set_num_threads(config.torch_threads)
     set_random_seed(config.seed)
     clock = WallClock(state.wall_time_s if state else 0.0)
@@ -168,58 +269,81 @@ def train(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     env: VecNormalize | None = None
     logger: Logger | None = None
     stage = 0
+    stepped = False  # has PPO taken a step in this session (else nothing new to save)
     stop = StopRequest()
-    with _stop_on_signals(stop):
-        try:
-            for stage, end in enumerate(bounds):
-                done = model.num_timesteps if model is not None else start
-                if done >= end:
-                    continue
-                env = make_stage_env(config, stage, stage_seed(config.seed, stage, done), env)
-                if model is None:
-                    model = _new_or_resumed(config, env, state, run_dir)
-                    if state is None and config.warm_start_settings() is not None:
-                        _warm_start(config, model, env, run_dir, progress)
-                else:
-                    model.set_env(env)
-                if logger is None:
-                    logger = _logger(run_dir, tensorboard, start)
-                model.set_logger(logger)
-                metrics = EpisodeMetricsCallback(stage)
-                stage_callbacks = CallbackList([
-                    metrics,
-                    ProgressBarCallback(config.total_steps, metrics, progress),
-                    CheckpointCallback(config.checkpoint_every,
-                                       _saver(run_dir, model, env, stage, clock)),
-                    *callbacks,
-                    stop,
-                ])
-                model.learn(end - model.num_timesteps, callback=stage_callbacks,
-                            reset_num_timesteps=False)
-                if stop.requested:
-                    raise KeyboardInterrupt
-                write_checkpoint(run_dir, model, env, stage, clock.elapsed())
-        except KeyboardInterrupt:
-            if model is None:
-                raise
-            state = write_checkpoint(run_dir, model, env, stage, clock.elapsed())
-            raise TrainingInterrupted(state) from None
-    if model is None:  # a finished run: nothing left to do
-        return run_dir / MODEL_FILE
-    save_model(model, env, run_dir / MODEL_FILE, run_dir / NORMALIZE_FILE)
-    write_json(run_dir / SUMMARY_FILE, {
-        "num_timesteps": int(model.num_timesteps),
-        "wall_time_s": clock.elapsed(),
-        "stage_bounds": bounds,
-        "torch_threads": config.torch_threads,
-    })
-    if env is not None:
-        env.close()
+    try:
+        with _stop_on_signals(stop):
+            try:
+                for stage, end in enumerate(bounds):
+                    done = model.num_timesteps if model is not None else start
+                    if done >= end:
+                        continue
+                    previous = env
+                    env = make_stage_env(config, stage, stage_seed(config.seed, stage, done),
+                                         previous)
+                    if previous is not None:
+                        previous.close()
+                    if model is None:
+                        model = _new_or_resumed(config, env, state, run_dir)
+                        if state is None and config.warm_start_settings() is not None:
+                            _warm_start(config, model, env, run_dir, progress, stop)
+                    else:
+                        model.set_env(env)
+                    if stop.requested:
+                        raise KeyboardInterrupt
+                    if logger is None:
+                        logger = _logger(run_dir, tensorboard, start)
+                    model.set_logger(logger)
+                    metrics = EpisodeMetricsCallback(stage)
+                    stage_callbacks = CallbackList([
+                        metrics,
+                        ProgressBarCallback(config.total_steps, metrics, progress),
+                        CheckpointCallback(config.checkpoint_every,
+                                           _saver(run_dir, model, env, stage, clock)),
+                        *callbacks,
+                        stop,
+                    ])
+                    stepped = True
+                    try:
+                        model.learn(end - model.num_timesteps, callback=stage_callbacks,
+                                    reset_num_timesteps=False)
+                    except ValueError as err:
+                        if _finite(model) and "invalid values" not in str(err):
+                            raise
+                        raise TrainingDiverged(
+                            f"training diverged at {model.num_timesteps:,} agent-steps: the "
+                            "policy's parameters or outputs are not finite (NaN / inf); the "
+                            f"last checkpoint in {run_dir / CHECKPOINT_DIR} is kept; lower "
+                            "ppo.learning_rate or ppo.max_grad_norm in a new run (a resume "
+                            "keeps the config)") from err
+                    if stop.requested:
+                        raise KeyboardInterrupt
+                    write_checkpoint(run_dir, model, env, stage, clock.elapsed())
+            except KeyboardInterrupt:
+                if model is None or not stepped:
+                    raise TrainingInterrupted(None) from None
+                state = write_checkpoint(run_dir, model, env, stage, clock.elapsed())
+                raise TrainingInterrupted(state) from None
+        if model is None:  # pragma: no cover - train() returns before when nothing is left
+            raise NothingToDo(f"nothing to train in {run_dir}")
+        # the final files, each atomic; train.json last: it marks the final model complete
+        save_model(model, env, run_dir / MODEL_FILE, run_dir / NORMALIZE_FILE)
+        write_json(run_dir / SUMMARY_FILE, {
+            "num_timesteps": int(model.num_timesteps),
+            "wall_time_s": clock.elapsed(),
+            "stage_bounds": bounds,
+            "torch_threads": config.torch_threads,
+        })
+    finally:
+        if env is not None:
+            env.close()
+        if logger is not None:
+            logger.close()
     return run_dir / MODEL_FILE
 
 
 def _warm_start(config: TrainConfig, model: PPO, env: VecNormalize, run_dir: Path,
-                progress: bool) -> None:
+                progress: bool, stop: StopRequest | None = None) -> None:
     """Imitate the teacher (``config.warm_start``) on full-length episodes of the run's env,
     then hand the normalisation statistics to the first stage's ``env``; writes
     ``DIR/imitation.json``."""
@@ -233,7 +357,8 @@ def _warm_start(config: TrainConfig, model: PPO, env: VecNormalize, run_dir: Pat
     teacher_env = make_stage_env(teacher_cfg, 0, stage_seed(config.seed, IMITATION_STREAM, 0))
     result = warm_start(model, teacher_env, teacher=ws["teacher"], rounds=ws["rounds"],
                         epochs=ws["epochs"], learning_rate=ws["learning_rate"],
-                        seed=config.seed, progress=progress)
+                        seed=config.seed, progress=progress,
+                        should_stop=(lambda: stop.requested) if stop is not None else None)
     env.obs_rms = teacher_env.obs_rms.copy()
     env.ret_rms = teacher_env.ret_rms.copy()
     teacher_env.close()
@@ -256,9 +381,9 @@ def _new_or_resumed(config: TrainConfig, env: VecNormalize, state: CheckpointSta
                     run_dir: Path) -> PPO:
     if state is None:
         return build_model(config, env)
-    ckpt = run_dir / "checkpoints"
+    ckpt = run_dir / CHECKPOINT_DIR
     stats = load_normalize_stats(ckpt / state.vecnormalize)
     env.obs_rms, env.ret_rms = stats.obs_rms, stats.ret_rms
-    model = PPO.load(ckpt / state.model, env=env, device="cpu")
+    model = load_model(ckpt / state.model, env=env)
     set_random_seed(stage_seed(config.seed, RESUME_STREAM, state.num_timesteps))
     return model
