@@ -40,6 +40,7 @@ LAYER_OF = {
     "kilo_env.sensing": "simulation",
     "kilo_env.stepper": "simulation",
     "kilo_env.timing": "simulation",
+    "kilo_env.payload": "simulation",
     # task: what a learner sees and is paid
     "kilo_env.env_config": "task",
     "kilo_env.observation": "task",
@@ -53,6 +54,7 @@ LAYER_OF = {
     "kilo_env.baselines": "controllers",
     "kilo_env.baselines.experiments": "experiments",
     "kilo_env.training": "training",
+    "kilo_env.firmware": "training",  # exports controllers and trained policies
     "kilo_env.cli": "cli",
     "kilo_env.__main__": "cli",
     "kilo_env.benchmarks": "cli",

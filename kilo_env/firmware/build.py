@@ -1,0 +1,313 @@
+"""Building and running an exported project without a robot: host builds, the ATmega328P
+build against the shim (sizes, stack use), and simavr.
+
+Every function takes the project directory that :func:`kilo_env.firmware.export.export_policy`
+wrote. The AVR tools come from Debian's packages :data:`AVR_PACKAGES`; a missing tool raises
+:class:`ToolchainMissing` naming them.
+"""
+
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "AVR_PACKAGES",
+    "FLASH_FREE",
+    "KILOLIB_BLANK_TEXT",
+    "KILOLIB_RAM_ESTIMATE",
+    "RAM_BUDGET",
+    "Sizes",
+    "ToolchainMissing",
+    "avr_size",
+    "make",
+    "require_tools",
+    "run_firmware_host",
+    "run_host_replay",
+    "run_simavr",
+    "sizes",
+    "stack_usage",
+    "worst_stack",
+    "write_replay_data",
+    "write_replay_file",
+]
+
+AVR_PACKAGES = ("gcc-avr", "avr-libc", "binutils-avr", "simavr")
+"""The Debian packages of the AVR toolchain and simulator."""
+FLASH_FREE = 28_672
+"""Flash below the Kilobot bootloader (0x7000) [B]."""
+RAM_BUDGET = 1_536
+"""data + bss allowed (of the 2 KB SRAM; the rest is stack) [B]."""
+KILOLIB_BLANK_TEXT = 5_808
+"""Flash of an empty kilolib program (``-Os``; issue 13's feasibility study) [B]: kilolib's
+part of a program, which the shim build leaves out."""
+KILOLIB_RAM_ESTIMATE = 64
+"""kilolib's own data + bss [B], estimated from the globals its source declares (message
+buffers, clock, calibration, callbacks, receive state): not measured."""
+
+
+class ToolchainMissing(RuntimeError):
+    """A tool of the AVR toolchain (or simavr, or a host C compiler) is not installed."""
+
+
+def require_tools(*names: str) -> None:
+    """ToolchainMissing unless every program in ``names`` is on the PATH."""
+    missing = [n for n in names if shutil.which(n) is None]
+    if missing:
+        raise ToolchainMissing(
+            f"missing {', '.join(missing)}: install the AVR toolchain and simulator with "
+            f"`apt-get install -y {' '.join(AVR_PACKAGES)}` (and a host C compiler: gcc)")
+
+
+def make(project: str | Path, *targets: str, timeout: float = 600) -> str:
+    """Run ``make`` in ``project``; its output, or RuntimeError with it."""
+    require_tools("make")
+    proc = subprocess.run(["make", "-C", str(project), *targets], capture_output=True,
+                          text=True, timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(f"make {' '.join(targets)} failed in {project}:\n{proc.stdout}"
+                           f"\n{proc.stderr}")
+    return proc.stdout + proc.stderr
+
+
+# ---------------------------------------------------------------------- sizes
+@dataclass(frozen=True)
+class Sizes:
+    """avr-size of the shim build and what it means for the robot program."""
+
+    text: int
+    data: int
+    bss: int
+    blank_text: int
+    blank_data: int
+    blank_bss: int
+
+    @property
+    def own_text(self) -> int:
+        """The firmware's flash without kilolib (shim build minus an empty shim program)."""
+        return self.text - self.blank_text
+
+    @property
+    def own_ram(self) -> int:
+        return self.data + self.bss - self.blank_data - self.blank_bss
+
+    @property
+    def text_budget(self) -> int:
+        """What the firmware may use: the free flash minus kilolib's part."""
+        return FLASH_FREE - KILOLIB_BLANK_TEXT
+
+    @property
+    def robot_text(self) -> int:
+        """Estimated flash of the robot program (own part + kilolib's)."""
+        return self.own_text + KILOLIB_BLANK_TEXT
+
+    @property
+    def robot_ram(self) -> int:
+        """Estimated data + bss of the robot program."""
+        return self.own_ram + KILOLIB_RAM_ESTIMATE
+
+
+def avr_size(elf: str | Path) -> tuple[int, int, int]:
+    """``(text, data, bss)`` of an ELF (``avr-size``, Berkeley format)."""
+    require_tools("avr-size")
+    out = subprocess.run(["avr-size", str(elf)], capture_output=True, text=True,
+                         check=True).stdout
+    row = out.strip().splitlines()[-1].split()
+    return int(row[0]), int(row[1]), int(row[2])
+
+
+def sizes(project: str | Path) -> Sizes:
+    """Build the shim firmware and the empty program for the ATmega328P; their sizes."""
+    require_tools("avr-gcc", "avr-size")
+    make(project, "avr-shim")
+    p = Path(project) / "build"
+    return Sizes(*avr_size(p / "firmware_shim.elf"), *avr_size(p / "blank_shim.elf"))
+
+
+def stack_usage(project: str | Path) -> dict[str, int]:
+    """``function -> frame bytes`` from the ``-fstack-usage`` files of the shim build."""
+    out: dict[str, int] = {}
+    for su in sorted((Path(project) / "build" / "avr").rglob("*.su")):
+        if su.name == "blank.su":  # the empty program's setup/loop/main
+            continue
+        for line in su.read_text().splitlines():
+            parts = line.split("\t")
+            if len(parts) >= 2:
+                out[parts[0].rsplit(":", 1)[-1]] = int(parts[1])
+    return out
+
+
+INDIRECT_CALLS = {"kilo_start": ("setup", "loop")}
+"""Calls through function pointers that the disassembly does not show."""
+
+
+def worst_stack(project: str | Path, root: str = "main") -> tuple[int, list[str]]:
+    """The deepest call chain from ``root`` of the shim firmware: ``(bytes, chain)``, the
+    frames of ``-fstack-usage`` plus 2 bytes of return address per call (library routines
+    without a ``.su`` entry count only their return address; :data:`INDIRECT_CALLS` are
+    added; interrupts, and the receive callback kilolib calls from one, are not included)."""
+    require_tools("avr-objdump")
+    elf = Path(project) / "build" / "firmware_shim.elf"
+    dis = subprocess.run(["avr-objdump", "-d", str(elf)], capture_output=True, text=True,
+                         check=True).stdout
+    calls: dict[str, set[str]] = {}
+    current = None
+    for line in dis.splitlines():
+        m = re.match(r"^[0-9a-f]+ <([^>]+)>:", line)
+        if m:
+            current = m.group(1)
+            calls.setdefault(current, set())
+            continue
+        m = re.search(r"\b(r?call)\b.*<([^>+]+)>", line)
+        if m and current is not None:
+            calls[current].add(m.group(2))
+    for fn, callees in INDIRECT_CALLS.items():
+        calls.setdefault(fn, set()).update(callees)
+    frames = stack_usage(project)
+
+    def frame(fn: str) -> int:  # "dense.constprop.0" in the ELF is "dense.constprop" in .su
+        for name in (fn, re.sub(r"\.\d+$", "", fn), fn.split(".")[0]):
+            if name in frames:
+                return frames[name]
+        return 0
+
+    memo: dict[str, tuple[int, list[str]]] = {}
+
+    def depth(fn: str, seen: frozenset[str]) -> tuple[int, list[str]]:
+        if fn in memo:
+            return memo[fn]
+        best = (0, [])
+        for callee in calls.get(fn, ()):
+            if callee in seen:
+                continue
+            d, chain = depth(callee, seen | {callee})
+            if d + 2 > best[0]:
+                best = (d + 2, chain)
+        res = (frame(fn) + best[0], [fn, *best[1]])
+        memo[fn] = res
+        return res
+
+    return depth(root, frozenset({root}))
+
+
+# ---------------------------------------------------------------------- host replays
+def write_replay_file(path: str | Path, q: np.ndarray, u: np.ndarray) -> None:
+    """The replay input of ``ke_replay.c``: observations ``q`` ``(T, N, D)`` int16 and
+    draws ``u`` ``(T, N, 3)`` (16-bit)."""
+    q = np.asarray(q)
+    u = np.asarray(u)
+    t, n, d = q.shape
+    if u.shape != (t, n, 3):
+        raise ValueError(f"draws must be (T, N, 3) = {(t, n, 3)}, got {u.shape}")
+    rows = np.concatenate([q.astype("<i2").view("<u2"), u.astype("<u2")], axis=2)
+    header = b"KER1" + np.array([n, t & 0xFFFF, t >> 16, d], dtype="<u2").tobytes()
+    Path(path).write_bytes(header + rows.astype("<u2").tobytes())
+
+
+def run_host_replay(project: str | Path, q: np.ndarray, u: np.ndarray | None = None,
+                    timeout: float = 600) -> np.ndarray:
+    """Actions ``(T, N, 3)`` of the host build on observations ``q`` and draws ``u``
+    (default zeros)."""
+    require_tools("make", "cc")
+    make(project, "build/replay_host")
+    q = np.asarray(q)
+    if u is None:
+        u = np.zeros((*q.shape[:2], 3), dtype=np.int64)
+    path = Path(project) / "build" / "replay_input.bin"
+    write_replay_file(path, q, u)
+    with open(path, "rb") as fh:
+        proc = subprocess.run([str(Path(project) / "build" / "replay_host")], stdin=fh,
+                              capture_output=True, timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(f"replay_host failed: {proc.stderr.decode()}")
+    out = np.frombuffer(proc.stdout, dtype=np.uint8)
+    return out.reshape(q.shape[0], q.shape[1], 3).astype(np.int64)
+
+
+def run_firmware_host(project: str | Path, script: str, timeout: float = 120) -> list[dict]:
+    """Run the whole firmware on the host's scripted world (``shim/kilolib_host.c``); one
+    dict per control step: ``obs`` (D,), ``u`` (3,), ``action`` (3,), ``estimate_q``."""
+    require_tools("make", "cc")
+    make(project, "build/firmware_host")
+    proc = subprocess.run([str(Path(project) / "build" / "firmware_host")], input=script,
+                          capture_output=True, text=True, timeout=timeout)
+    if proc.returncode != 0:
+        raise RuntimeError(f"firmware_host failed: {proc.stderr}")
+    steps = []
+    for line in proc.stdout.splitlines():
+        if not line.startswith("obs "):
+            continue
+        head, _, rest = line[4:].partition(" u ")
+        u, _, rest = rest.partition(" act ")
+        act, _, est = rest.partition(" est ")
+        steps.append({"obs": np.array(head.split(), dtype=np.int64),
+                      "u": np.array(u.split(), dtype=np.int64),
+                      "action": np.array(act.split(), dtype=np.int64),
+                      "estimate_q": int(est)})
+    return steps
+
+
+# ---------------------------------------------------------------------- simavr
+def write_replay_data(project: str | Path, q: np.ndarray, u: np.ndarray) -> None:
+    """``replay_data.h``: observations ``(T, N, D)`` and draws ``(T, N, 3)`` in flash, for
+    ``ke_avr_replay.c``."""
+    q = np.asarray(q, dtype=np.int64)
+    u = np.asarray(u, dtype=np.int64)
+    t, n, _ = q.shape
+
+    def arr(ctype: str, name: str, v: np.ndarray) -> str:
+        vals = [str(int(x)) for x in v.ravel()]
+        body = ",\n    ".join(", ".join(vals[i:i + 20]) for i in range(0, len(vals), 20))
+        return f"static const {ctype} {name}[{len(vals)}] PROGMEM = {{\n    {body}\n}};\n"
+
+    text = ("/* Recorded inputs for ke_avr_replay.c (kilo_env.firmware.build). */\n"
+            "#include <avr/pgmspace.h>\n"
+            f"#define KE_REPLAY_STEPS {t}\n#define KE_REPLAY_ROBOTS {n}\n"
+            + arr("int16_t", "ke_replay_obs", q) + arr("uint16_t", "ke_replay_u", u))
+    (Path(project) / "replay_data.h").write_text(text)
+
+
+@dataclass(frozen=True)
+class SimavrRun:
+    """What the AVR build printed under simavr."""
+
+    actions: np.ndarray
+    """``(T, N, 3)``."""
+    worst_ticks: int
+    """The slowest ``ke_ctl_act`` in timer1 ticks of 64 cycles."""
+    stack_bytes: int
+    """Peak stack (painted-stack high-water mark) [B]."""
+
+    @property
+    def worst_ms(self) -> float:
+        """The slowest ``ke_ctl_act`` at 8 MHz [ms]."""
+        return self.worst_ticks * 64 / 8e6 * 1e3
+
+
+def run_simavr(project: str | Path, q: np.ndarray, u: np.ndarray | None = None,
+               timeout: float = 600) -> SimavrRun:
+    """Build ``ke_avr_replay.c`` with the inputs ``q`` (and draws ``u``) and run it under
+    simavr (ATmega328P, 8 MHz)."""
+    require_tools("avr-gcc", "simavr")
+    q = np.asarray(q)
+    if u is None:
+        u = np.zeros((*q.shape[:2], 3), dtype=np.int64)
+    write_replay_data(project, q, u)
+    elf = Path(project) / "build" / "replay_avr.elf"
+    if elf.exists():
+        elf.unlink()
+    make(project, "simavr")
+    proc = subprocess.run(["simavr", "-m", "atmega328p", "-f", "8000000", str(elf)],
+                          capture_output=True, text=True, timeout=timeout)
+    text = re.sub(r"\x1b\[[0-9;]*m", "", proc.stdout + proc.stderr)
+    acts = [list(map(int, m.groups())) for m in re.finditer(r"A (\d+) (\d+) (\d+)", text)]
+    summary = re.search(r"T (\d+) S (\d+)", text)
+    if summary is None or len(acts) != q.shape[0] * q.shape[1]:
+        raise RuntimeError(f"simavr run incomplete ({len(acts)} actions):\n{text[-2000:]}")
+    return SimavrRun(np.array(acts, dtype=np.int64).reshape(q.shape[0], q.shape[1], 3),
+                     int(summary.group(1)), int(summary.group(2)))

@@ -1,0 +1,104 @@
+"""``kilo-env export``: write a kilolib project of a policy.
+
+``kilo_env.cli`` wires it as a sub-command::
+
+    add_export_parser(sub)              # in build_parser
+    if args.command == "export":        # in _dispatch
+        from kilo_env.firmware.cli import run_export
+        return run_export(args)
+
+It also runs stand-alone: ``python -m kilo_env.firmware.cli export --policy paper --out DIR``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["add_export_parser", "main", "run_export"]
+
+
+def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
+    """Add the ``export`` sub-command to ``subparsers`` (of ``argparse``); the parser."""
+    p = subparsers.add_parser(
+        "export", help="write a kilolib project (C firmware) of a policy",
+        description="Write a ready kilolib project of a policy: the controller in C, the "
+        "observation contract, generated headers, a Makefile (make KILOLIB=path builds the "
+        "robot's .hex; make host / make size build without kilolib) and a README. See "
+        "docs/FIRMWARE.md.")
+    p.add_argument("--policy", required=True,
+                   help="'paper' (the paper's controller) or 'ppo:DIR' (a trained SB3 PPO run "
+                   "directory or model .zip)")
+    p.add_argument("--out", type=Path, required=True, help="project directory to write")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="a PaperParams field for --policy paper (repeatable), e.g. "
+                   "--set distance_rule=last")
+    p.add_argument("--ticks-per-step", type=int, default=None,
+                   help="kilo_ticks per control step on the robot (default 32, ~1 s)")
+    p.add_argument("--check", action="store_true",
+                   help="also build the project for the host and for the ATmega328P (without "
+                   "kilolib) and print the sizes")
+    return p
+
+
+def _value(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except ValueError:
+        return text
+
+
+def _overrides(pairs: Sequence[str]) -> dict[str, Any]:
+    out = {}
+    for pair in pairs:
+        name, sep, value = pair.partition("=")
+        if not sep or not name:
+            raise ValueError(f"--set takes NAME=VALUE, got {pair!r}")
+        out[name.strip()] = _value(value.strip())
+    return out
+
+
+def run_export(args: argparse.Namespace) -> int:
+    """Export; 0 on success (ValueError for a bad policy or setting)."""
+    from kilo_env.firmware.export import export_policy
+
+    overrides = _overrides(args.set)
+    if overrides and args.policy != "paper":
+        raise ValueError("--set applies to --policy paper only")
+    kwargs: dict[str, Any] = dict(overrides)
+    if args.ticks_per_step is not None:
+        if args.ticks_per_step < 1:
+            raise ValueError(f"--ticks-per-step must be >= 1, got {args.ticks_per_step}")
+        kwargs["ticks_per_step"] = args.ticks_per_step
+    project = export_policy(args.policy, args.out, **kwargs)
+    print(f"kilo-env export: wrote {project.out} ({project.policy}); build the robot program "
+          f"with: make -C {project.out} KILOLIB=/path/to/kilolib")
+    if args.check:
+        from kilo_env.firmware.build import make, sizes
+
+        make(project.out, "host")
+        s = sizes(project.out)
+        print(f"host build: ok; ATmega328P without kilolib: text {s.text} B, data {s.data} B, "
+              f"bss {s.bss} B (own part {s.own_text} B of {s.text_budget} B; with kilolib "
+              f"~{s.robot_text} B of flash, ~{s.robot_ram} B of data + bss)")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m kilo_env.firmware.cli")
+    sub = parser.add_subparsers(dest="command", required=True)
+    add_export_parser(sub)
+    args = parser.parse_args(argv)
+    try:
+        return run_export(args)
+    except (ValueError, RuntimeError) as err:
+        print(f"kilo-env export: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
