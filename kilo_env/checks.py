@@ -23,6 +23,22 @@ def is_int(value: Any) -> bool:
     return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
+def _float(value: Any) -> float:
+    """``value`` as a Python float, negative zero made positive."""
+    return float(value) + 0.0
+
+
+def is_finite_number(value: Any) -> bool:
+    """A real number (Python or numpy, not a bool) whose float is finite (an int too large for
+    a float is not)."""
+    if not is_number(value):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False
+
+
 def int_at_least(name: str, value: Any, low: int) -> int:
     """``value`` as an ``int`` if it is an integer >= ``low``."""
     if not is_int(value) or value < low:
@@ -30,25 +46,48 @@ def int_at_least(name: str, value: Any, low: int) -> int:
     return int(value)
 
 
+def int_in(name: str, value: Any, low: int, high: int) -> int:
+    """``value`` as a Python ``int`` if it is an integer (Python or numpy, not a bool) in
+    ``[low, high]``. Converting on the way in keeps numpy's fixed-width arithmetic (a uint8
+    ``n_robots`` times 6 wraps around) out of every later computation."""
+    if not is_int(value) or not low <= int(value) <= high:
+        raise ValueError(f"{name} must be an integer in [{low}, {high}], got {value!r}")
+    return int(value)
+
+
 def number_above(name: str, value: Any, low: float) -> float:
-    """``value`` if it is a finite number > ``low``."""
-    if not is_number(value) or not math.isfinite(value) or value <= low:
+    """``value`` as a Python float if it is a finite number > ``low``."""
+    if not is_finite_number(value) or value <= low:
         raise ValueError(f"{name} must be a finite number > {low:g}, got {value!r}")
-    return value
+    return _float(value)
 
 
 def number_at_least(name: str, value: Any, low: float) -> float:
-    """``value`` if it is a finite number >= ``low``."""
-    if not is_number(value) or not math.isfinite(value) or value < low:
+    """``value`` as a Python float if it is a finite number >= ``low`` (-0.0 becomes 0.0)."""
+    if not is_finite_number(value) or value < low:
         raise ValueError(f"{name} must be a finite number >= {low:g}, got {value!r}")
-    return value
+    return _float(value)
 
 
 def number_in(name: str, value: Any, low: float, high: float) -> float:
-    """``value`` if it is a number in ``[low, high]``."""
-    if not is_number(value) or not math.isfinite(value) or not low <= value <= high:
+    """``value`` as a Python float if it is a number in ``[low, high]`` (-0.0 becomes 0.0)."""
+    if not is_finite_number(value) or not low <= value <= high:
         raise ValueError(f"{name} must be a number in [{low:g}, {high:g}], got {value!r}")
-    return value
+    return _float(value)
+
+
+def number_between(name: str, value: Any, low: float, high: float, *,
+                   low_open: bool = False) -> float:
+    """``value`` as a Python float if it is a finite number in ``[low, high]`` (``(low, high]``
+    if ``low_open``); -0.0 becomes 0.0."""
+    ok = is_finite_number(value)
+    if ok:
+        v = float(value)
+        ok = (low < v if low_open else low <= v) and v <= high
+    if not ok:
+        interval = f"{'(' if low_open else '['}{low:g}, {high:g}]"
+        raise ValueError(f"{name} must be a finite number in {interval}, got {value!r}")
+    return _float(value)
 
 
 def seed_or_none(value: Any, name: str = "seed") -> int | None:

@@ -5,6 +5,10 @@ the conversion of ``field=`` values. Simulation level: knows no reward, observat
 Defaults follow ``docs/SOURCES.md``; the docstring of each field names its source:
 [K12] Rubenstein et al. 2012 / kilolib, [ARGoS] the ARGoS Kilobot plugin, [fork] the paper's
 authors' ARGoS fork, [FW] the authors' firmware for the paper, [Kilombo], [Kilosim], [paper].
+
+Every numeric setting is checked at construction against :data:`SWARM_BOUNDS` (generous but
+finite bounds, each with its reason) and stored as a Python ``int``/``float``; ``field=`` is
+probed there too (:func:`kilo_env.fields.check_field`). Bad values raise ValueError naming them.
 """
 
 from __future__ import annotations
@@ -12,22 +16,81 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
-from kilo_env.checks import int_at_least as _int_at_least
-from kilo_env.checks import number_above as _number_above
-from kilo_env.checks import number_at_least as _number_at_least
-from kilo_env.checks import number_in as _number_in
+from kilo_env.checks import int_in as _int_in
+from kilo_env.checks import number_between as _number_between
 from kilo_env.fields import (
     FIELD_NAMES,
+    LIGHT_MAX,
     Field,
     FieldDistribution,
+    check_field,
     field_distribution,
     field_from_dict,
     make_field,
 )
+
+
+class Bound(NamedTuple):
+    """The allowed values of one numeric :class:`SwarmConfig` field: ``[low, high]``
+    (``(low, high]`` if ``low_open``), and why."""
+
+    low: float
+    high: float
+    low_open: bool
+    why: str
+
+
+SWARM_BOUNDS: dict[str, Bound] = {
+    # integers
+    "n_robots": Bound(1, 100_000, False,
+                      "the largest real swarm has 1024 Kilobots [Rubenstein 2014]; ~100x that "
+                      "still fits the (B, N, K) arrays in memory"),
+    "substeps": Bound(1, 1_000, False,
+                      "10 by default; 1000 resolves contacts every ms of a 1 s step"),
+    "n_signals": Bound(1, 256, False, "one byte of the 9-byte Kilobot message payload [K12]"),
+    # lengths [m]
+    "radius_m": Bound(1e-3, 1.0, False, "a Kilobot is 16.5 mm [K12]; 1 mm .. 1 m"),
+    "wheelbase_m": Bound(1e-3, 1.0, False, "25 mm [ARGoS]; 1 mm .. 1 m"),
+    "r_comm_m": Bound(1e-3, 10.0, False,
+                      "IR range ~0.10 m [K12]; 10 m already means all-to-all for any swarm "
+                      "that starts in a dense patch"),
+    "init_spacing_m": Bound(2e-3, 10.0, False,
+                            "40 mm; at least twice the smallest radius (>= 2 radius_m is "
+                            "checked too)"),
+    "init_jitter_m": Bound(0.0, 1.0, False, "4 mm"),
+    # time, speeds, rates
+    "dt_s": Bound(1e-3, 60.0, False,
+                  "1 s [FW]; 1 ms is far below the Kilobot's ~31 ms clock tick, 60 s far above "
+                  "the firmware's decision period (and keeps steps * dt_s exact)"),
+    "forward_speed_mps": Bound(0.0, 1.0, False, "~1 cm/s [K12]; 100x that"),
+    "turn_rate_degps": Bound(0.0, 3600.0, False, "~45 deg/s [K12]; 10 turns a second"),
+    "message_rate_hz": Bound(0.0, 100.0, True,
+                             "2 Hz [kilolib]; the IR channel carries a few tens of messages a "
+                             "second at most"),
+    # noise and probabilities
+    "calibration_spread": Bound(0.0, 1.0, False,
+                                "10 % [Kilosim]; the leg factors are clipped to 0.2..2 anyway"),
+    "motion_noise": Bound(0.0, 1.0, False, "0.5 [fork]; > 1 would reverse a leg"),
+    "p_success": Bound(0.0, 1.0, False, "a probability"),
+    "distance_noise_mm": Bound(0.0, 1000.0, False, "2 mm [K12]; a 1 m error is meaningless"),
+    "min_distance_mm": Bound(0.0, 1000.0, False, "33 mm (touching) [K12]"),
+    "light_noise": Bound(0.0, LIGHT_MAX, False,
+                         "2 sensor units [FW]; the reading itself spans 0..1023"),
+    "alpha": Bound(0.0, 1.0, False, "a memory weight"),
+    "neighbour_memory": Bound(0.0, 1.0, False, "a memory weight"),
+    "firmware_neighbour_weight": Bound(0.0, 1.0, False, "a weight"),
+}
+"""Every numeric field of :class:`SwarmConfig` and its allowed values, with the reason. The
+bounds are generous (one to two orders of magnitude around the Kilobot's values) but finite,
+so no setting overflows (``dt_s=1e308``) or makes a model meaningless (``wheelbase_m=1e300``).
+Integers are stored as Python ``int``, the rest as Python ``float`` (numpy scalars are
+converted, ``-0.0`` becomes ``0.0``); bools, strings, NaN and infinities are rejected."""
+
+_INT_FIELDS = ("n_robots", "substeps", "n_signals")
 
 
 @dataclass(frozen=True)
@@ -88,19 +151,15 @@ class SwarmConfig:
     """Uniform jitter of each start position [m]."""
 
     def __post_init__(self) -> None:
+        for name, bound in SWARM_BOUNDS.items():
+            value = getattr(self, name)
+            if name in _INT_FIELDS:
+                value = _int_in(name, value, int(bound.low), int(bound.high))
+            else:
+                value = _number_between(name, value, bound.low, bound.high,
+                                        low_open=bound.low_open)
+            object.__setattr__(self, name, value)
         object.__setattr__(self, "field", _field_or_error(self.field))
-        _int_at_least("n_robots", self.n_robots, 1)
-        _int_at_least("substeps", self.substeps, 1)
-        _int_at_least("n_signals", self.n_signals, 1)
-        for name in ("dt_s", "radius_m", "wheelbase_m", "r_comm_m", "message_rate_hz",
-                     "init_spacing_m"):
-            _number_above(name, getattr(self, name), 0.0)
-        for name in ("forward_speed_mps", "turn_rate_degps", "calibration_spread",
-                     "distance_noise_mm", "light_noise", "init_jitter_m"):
-            _number_at_least(name, getattr(self, name), 0.0)
-        for name in ("alpha", "neighbour_memory", "firmware_neighbour_weight", "p_success"):
-            _number_in(name, getattr(self, name), 0.0, 1.0)
-        _number_in("motion_noise", self.motion_noise, 0.0, 1.0)
         if self.neighbour_memory + self.firmware_neighbour_weight > 1.0:
             raise ValueError(
                 "neighbour_memory + firmware_neighbour_weight must be <= 1, got "
@@ -111,7 +170,6 @@ class SwarmConfig:
                 f"init_spacing_m must be >= 2 * radius_m = {2 * self.radius_m} so robots start "
                 f"apart, got {self.init_spacing_m}"
             )
-        _number_at_least("min_distance_mm", self.min_distance_mm, 0.0)
 
     @property
     def messages_per_step(self) -> int:
@@ -144,16 +202,25 @@ FIELD_CHOICES = (*FIELD_NAMES, RANDOM_FIELD)
 """The ``--field`` values of the commands: the fixed presets, or a new random field per reset."""
 
 
+_FIELD_KINDS = ("a field name, 'random[:DISTRIBUTION]', a Field instance, a FieldDistribution, "
+                "a field_to_dict dict, an image array or a callable f(points) -> values")
+
+
 def _field_or_error(value: Any) -> Field | FieldDistribution:
-    if isinstance(value, Field | FieldDistribution):
+    """``value`` as a checked Field (:func:`kilo_env.fields.check_field`: probed in and around
+    the ROI, its variance above the floor) or a FieldDistribution, or ValueError."""
+    if isinstance(value, type):  # a class is callable, but never a field
+        hint = (f"; did you mean {value.__name__}()?"
+                if issubclass(value, Field | FieldDistribution) else "")
+        raise ValueError(f"field must be {_FIELD_KINDS}; got the class {value.__name__}{hint}")
+    if isinstance(value, FieldDistribution):
         return value
+    if isinstance(value, Field):
+        return check_field(value)
     if isinstance(value, str) and (value == RANDOM_FIELD or value.startswith(RANDOM_FIELD + ":")):
         return field_distribution(value.partition(":")[2] or "train")
     if isinstance(value, dict):  # field_to_dict output: light models and images only
-        return field_from_dict(value)
+        return check_field(field_from_dict(value))
     if isinstance(value, str | np.ndarray) or isinstance(value, Callable):
-        return make_field(value)
-    raise ValueError(
-        "field must be a field name, 'random[:DISTRIBUTION]', a Field, a FieldDistribution, "
-        f"an array or a callable, got {type(value).__name__}"
-    )
+        return make_field(value)  # checked there
+    raise ValueError(f"field must be {_FIELD_KINDS}; got {type(value).__name__}")

@@ -34,9 +34,10 @@ from kilo_env import backend as _backend
 from kilo_env import estimates, messages, motion, sensing, stepper
 from kilo_env.actions import N_MOTIONS, N_UPDATES, in_range_kernel
 from kilo_env.backend import plain
+from kilo_env.checks import is_int
 from kilo_env.config import SwarmConfig
 from kilo_env.contacts import CONTACT_STATS, resolve_contacts
-from kilo_env.fields import LIGHT_MAX, Field, FieldBatch, FieldDistribution
+from kilo_env.fields import LIGHT_MAX, Field, FieldBatch, FieldDistribution, check_field
 from kilo_env.pairs import Pairs, pairs_within
 
 __all__ = ["FIELD_STREAM", "SwarmSim", "resolve_contacts"]
@@ -150,13 +151,13 @@ class SwarmSim:
         new calibrations, estimates initialised to the first light reading. ``seed`` reseeds
         the generators first. Their fields: ``fields`` (one Field, or one per swarm) if
         given, else a new draw of ``config.field`` if it is a distribution, else
-        ``config.field``."""
+        ``config.field``. Every argument is checked before anything changes (ValueError
+        naming it); ``fields`` must pass :func:`kilo_env.fields.check_field`."""
+        if seed is not None and (not is_int(seed) or seed < 0):
+            raise ValueError(f"seed must be an integer >= 0 or None, got {seed!r}")
         idx = self._swarm_indices(swarms)
         if fields is not None:
-            fields = [fields] * len(idx) if isinstance(fields, Field) else list(fields)
-            if len(fields) != len(idx) or not all(isinstance(f, Field) for f in fields):
-                raise ValueError(f"fields must be a Field or {len(idx)} Fields (one per "
-                                 f"swarm reset), got {fields!r}")
+            fields = self._reset_fields(fields, len(idx))
         if seed is not None:
             self.rng = np.random.default_rng(seed)
             self.field_rng = np.random.default_rng([seed, FIELD_STREAM])
@@ -189,12 +190,40 @@ class SwarmSim:
         # The first messages carry the initialised estimates; the other swarms keep theirs.
         self._sense_messages(idx)
 
+    def _reset_fields(self, fields: object, m: int) -> list[Field]:
+        """``reset``'s ``fields`` as ``m`` checked Fields, or ValueError."""
+        if isinstance(fields, type):
+            check_field(fields)  # a class, not a field: says "did you mean RadialField()?"
+        if isinstance(fields, Field):
+            out = [fields] * m
+        elif isinstance(fields, list | tuple):
+            out = list(fields)
+        else:
+            raise ValueError(f"fields must be a Field or a list of {m} Fields (one per swarm "
+                             f"reset), got {type(fields).__name__}")
+        if len(out) != m or not all(isinstance(f, Field) for f in out):
+            raise ValueError(f"fields must be a Field or {m} Fields (one per swarm reset), "
+                             f"got {fields!r}")
+        for f in out:
+            check_field(f)
+        return out
+
     def _swarm_indices(self, swarms: np.ndarray | None) -> np.ndarray:
-        """``swarms`` as distinct swarm indices, or ValueError."""
+        """``swarms`` as distinct swarm indices (integers in ``0..B-1``) or a boolean mask of
+        shape ``(B,)`` (a numpy array, or a list/tuple of bools), or ValueError."""
         b = self.n_swarms
         if swarms is None:
             return np.arange(b)
-        arr = np.asarray(swarms)
+        if isinstance(swarms, list | tuple):
+            flags = [isinstance(s, bool | np.bool_) for s in swarms]
+            if any(flags) and not all(flags):
+                raise ValueError("swarms must be all indices or all booleans (a mask), got "
+                                 f"{swarms!r}")
+        try:
+            arr = np.asarray(swarms)
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"swarms must be swarm indices or a boolean mask, got {swarms!r}"
+                             ) from None
         if arr.dtype == bool:
             if arr.shape != (b,):
                 raise ValueError(f"a boolean swarms mask must have shape ({b},), got {arr.shape}")
@@ -222,7 +251,10 @@ class SwarmSim:
     # ------------------------------------------------------------------ step
     def check_actions(self, actions: np.ndarray) -> np.ndarray:
         """``actions`` as an int64 ``(B, N, 3)`` array, or ValueError naming what is wrong."""
-        a = np.asarray(actions)
+        try:
+            a = np.asarray(actions)
+        except (ValueError, TypeError) as err:  # e.g. ragged nested lists
+            raise ValueError(f"actions must be a (B, N, 3) array of integers: {err}") from None
         shape = (self.n_swarms, self.n_robots, 3)
         if a.shape != shape:
             raise ValueError(f"actions must have shape {shape}, got {a.shape}")
@@ -243,10 +275,9 @@ class SwarmSim:
                 raise ValueError("actions contain NaN or infinity")
             if np.any(a != np.round(a)):
                 raise ValueError("actions must be integer-valued, got non-integer values")
-        a = a.astype(np.int64)
-        if (a < 0).any() or (a >= self.action_nvec).any():
+        if (a < 0).any() or (a >= self.action_nvec).any():  # before the cast: 1e20 stays 1e20
             self._raise_bad_action(a)
-        return a
+        return a.astype(np.int64)
 
     def _raise_bad_action(self, a: np.ndarray) -> None:
         bad = (a < 0) | (a >= self.action_nvec)

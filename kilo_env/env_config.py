@@ -13,17 +13,33 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from kilo_env.checks import int_at_least as _int_at_least
-from kilo_env.checks import number_above as _number_above
-from kilo_env.checks import number_at_least as _number_at_least
-from kilo_env.config import SwarmConfig
+from kilo_env.checks import int_in as _int_in
+from kilo_env.checks import number_between as _number_between
+from kilo_env.config import Bound, SwarmConfig
 from kilo_env.reward import REWARD_TERMS  # declared once, with the terms themselves
 
-__all__ = ["RENDER_MODES", "REWARD_MODES", "EnvConfig", "env_config_from_kwargs",
-           "resolve_env_config"]
+__all__ = ["ENV_BOUNDS", "RENDER_MODES", "REWARD_MODES", "REWARD_WEIGHT_MAX", "EnvConfig",
+           "env_config_from_kwargs", "resolve_env_config"]
 
 REWARD_MODES = ("shared", "local")
 RENDER_MODES = ("human", "rgb_array")
+
+ENV_BOUNDS: dict[str, Bound] = {
+    "max_cycles": Bound(1, 10**12, False,
+                        "1200 by default; benchmarks use 10**9 as 'never'; 10**12 steps keep "
+                        "the int64 step counters and steps * dt_s exact"),
+    "max_neighbours": Bound(1, 1024, False,
+                            "8 by default; the observation grows by a few slots per neighbour"),
+    "render_size_px": Bound(32, 8192, False, "a square frame of 32 .. 8192 pixels"),
+    "render_extent_m": Bound(0.0, 100.0, True, "0.7 m; the ROI is 0.9 m wide"),
+}
+"""The numeric fields of :class:`EnvConfig` and their allowed values, with the reason (as
+:data:`kilo_env.config.SWARM_BOUNDS`: integers stored as ``int``, the rest as ``float``)."""
+
+REWARD_WEIGHT_MAX = 1e6
+"""Largest reward weight: the terms are dimensionless costs of order 1 (at most ~1e6, an error
+of the full 0..1023 range over the variance floor 1), so 1e6 leaves every reward far from
+overflow."""
 
 
 @dataclass(frozen=True)
@@ -50,27 +66,36 @@ class EnvConfig:
     def __post_init__(self) -> None:
         if not isinstance(self.swarm, SwarmConfig):
             raise ValueError(f"swarm must be a SwarmConfig, got {type(self.swarm).__name__}")
-        _int_at_least("max_cycles", self.max_cycles, 1)
-        _int_at_least("max_neighbours", self.max_neighbours, 1)
-        _int_at_least("render_size_px", self.render_size_px, 32)
-        _number_above("render_extent_m", self.render_extent_m, 0.0)
-        if self.reward not in REWARD_MODES:
+        for name, bound in ENV_BOUNDS.items():
+            value = getattr(self, name)
+            if name == "render_extent_m":
+                value = _number_between(name, value, bound.low, bound.high,
+                                        low_open=bound.low_open)
+            else:
+                value = _int_in(name, value, int(bound.low), int(bound.high))
+            object.__setattr__(self, name, value)
+        if not isinstance(self.reward, str) or self.reward not in REWARD_MODES:
             raise ValueError(f"reward must be one of {REWARD_MODES}, got {self.reward!r}")
-        if self.render_mode is not None and self.render_mode not in RENDER_MODES:
+        object.__setattr__(self, "reward", str(self.reward))
+        if self.render_mode is not None and (not isinstance(self.render_mode, str)
+                                             or self.render_mode not in RENDER_MODES):
             raise ValueError(
                 f"render_mode must be None or one of {RENDER_MODES}, got {self.render_mode!r}"
             )
+        if self.render_mode is not None:
+            object.__setattr__(self, "render_mode", str(self.render_mode))
         if not isinstance(self.reward_weights, Mapping):
             raise ValueError(
                 f"reward_weights must be a mapping of term -> weight, got {self.reward_weights!r}"
             )
-        weights = dict(self.reward_weights)
-        for term, w in weights.items():
-            if term not in REWARD_TERMS:
+        weights = {}
+        for term, w in dict(self.reward_weights).items():
+            if not isinstance(term, str) or term not in REWARD_TERMS:
                 raise ValueError(
                     f"reward_weights has unknown term {term!r}; allowed terms: {REWARD_TERMS}"
                 )
-            _number_at_least(f"reward_weights[{term!r}]", w, 0.0)
+            weights[str(term)] = _number_between(f"reward_weights[{term!r}]", w, 0.0,
+                                                 REWARD_WEIGHT_MAX)
         object.__setattr__(self, "reward_weights", weights)
 
 
@@ -84,6 +109,8 @@ def env_config_from_kwargs(**kwargs: Any) -> EnvConfig:
             f"unknown config keyword(s) {unknown}; allowed: {sorted(env_names | swarm_names)}"
         )
     swarm = kwargs.pop("swarm", None)
+    if swarm is not None and not isinstance(swarm, SwarmConfig):
+        raise ValueError(f"swarm must be a SwarmConfig or None, got {type(swarm).__name__}")
     swarm_kwargs = {k: kwargs.pop(k) for k in list(kwargs) if k in swarm_names}
     if swarm is None:
         swarm = SwarmConfig(**swarm_kwargs)

@@ -5,9 +5,13 @@ fields (:mod:`.light`), and seeded field distributions with held-out test fields
 from kilo_env.fields.base import (
     FIELD_NAMES,
     LIGHT_MAX,
+    PROBE_HALF_WIDTH_M,
+    PROBE_POINTS,
+    PROBE_TIMES_S,
     QUAD_ORDER,
     QUAD_PANELS,
     ROI_HALF_WIDTH_M,
+    VARIANCE_FLOOR,
     CallableField,
     Field,
     GaussianMixtureField,
@@ -18,6 +22,7 @@ from kilo_env.fields.base import (
     _check_light,
     _check_positive,
     _quadrature_grid,
+    check_field,
     make_field,
 )
 from kilo_env.fields.distributions import (
@@ -54,12 +59,13 @@ from kilo_env.fields.light import (
 
 __all__ = [
     "COMPONENT_TYPES", "DISTRIBUTION_NAMES", "FAMILY_TYPES", "FIELD_DISTRIBUTIONS",
-    "FIELD_NAMES", "LIGHT_MAX", "QUAD_ORDER", "QUAD_PANELS", "ROI_HALF_WIDTH_M",
+    "FIELD_NAMES", "LIGHT_MAX", "PROBE_HALF_WIDTH_M", "PROBE_POINTS", "PROBE_TIMES_S",
+    "QUAD_ORDER", "QUAD_PANELS", "ROI_HALF_WIDTH_M", "VARIANCE_FLOOR",
     "CallableField", "Checker", "Component", "Cone", "ConeFamily", "Field", "FieldBatch",
     "FieldDistribution", "Gaussian", "GaussianMixtureField", "GaussianMixtureFamily",
     "HeldOutField", "ImageField", "LightModel", "MovingSourceField", "RadialField", "Ramp",
     "RampFamily", "RampField", "Ridge", "RidgeFamily", "Ring", "Stripes", "_check_light",
-    "_check_positive",
-    "_quadrature_grid", "as_light_model", "component_from_dict", "distribution_from_dict",
-    "field_distribution", "field_from_dict", "field_to_dict", "held_out_fields", "make_field",
+    "_check_positive", "_quadrature_grid", "as_light_model", "check_field",
+    "component_from_dict", "distribution_from_dict", "field_distribution", "field_from_dict",
+    "field_to_dict", "held_out_fields", "make_field",
 ]

@@ -11,6 +11,13 @@ Gauss-Legendre quadrature (``QUAD_PANELS`` x ``QUAD_ORDER`` points per axis; for
 fields the error is at round-off level; for piecewise-linear ones with a kink inside the ROI
 it is ~1e-8 relative for the cone and ~1e-5 for the ramp, whose kink cuts panels diagonally;
 see ``tests/test_fields.py``).
+
+Checks: every field the simulator is given passes :func:`check_field` (``SwarmConfig(field=...)``,
+:func:`make_field`, ``FieldBatch``, ``SwarmSim.reset(fields=...)``): it is evaluated on a grid
+out to ``PROBE_HALF_WIDTH_M`` (three ROI widths either side of the centre) and must return real,
+finite numbers of the points' shape there, and its variance over the ROI must be at least
+:data:`VARIANCE_FLOOR` (the error metrics and rewards divide by it). A time-varying field's
+:meth:`Field.variance` never returns less than the floor (a moving source may leave the ROI).
 """
 
 from __future__ import annotations
@@ -23,6 +30,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from kilo_env.checks import is_finite_number, is_number, number_between
+
 LIGHT_MAX = 1023.0
 """Largest Kilobot ambient-light reading (10-bit ADC)."""
 
@@ -31,6 +40,22 @@ ROI_HALF_WIDTH_M = 0.45
 
 QUAD_PANELS = 64
 QUAD_ORDER = 6
+
+VARIANCE_FLOOR = 1.0
+"""Smallest ROI variance of a simulation field [sensor units^2]: a standard deviation of one
+step of the Kilobot's 10-bit light ADC (half the default light noise). A field flatter than this
+is constant to a robot, and the error metrics and rewards divide by the variance: static fields
+below it are rejected by :func:`check_field`; a time-varying field's :meth:`Field.variance` is
+clamped to it (so rewards stay finite, at most ~1e6 per term, when e.g. a moving source leaves
+the ROI)."""
+
+PROBE_HALF_WIDTH_M = 6 * ROI_HALF_WIDTH_M
+""":func:`check_field` evaluates a field on a grid over ``[-2.7 m, 2.7 m]^2`` (the ROI and three
+ROI widths around its centre), where the robots of an episode are found."""
+PROBE_POINTS = 37
+"""Probe grid points per axis (0.15 m apart; the ROI's edges and centre are among them)."""
+PROBE_TIMES_S = (0.0, 1.0, 1000.0)
+"""Times a time-varying field is probed at (a static one at t = 0 only)."""
 
 
 @lru_cache(maxsize=8)
@@ -70,16 +95,14 @@ class Field(ABC):
     def __call__(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
         return self.values(np.asarray(points, dtype=np.float64), t_s)
 
+    @property
+    def label(self) -> str:
+        """How error messages name this field: ``field 'radial' (RadialField)``."""
+        return f"field {getattr(self, 'name', '?')!r} ({type(self).__name__})"
+
     def _quadrature_stats(self, t_s: float) -> tuple[float, float]:
         pts, w = _quadrature_grid(self.roi_half_width_m, self.quad_panels, QUAD_ORDER)
-        v = np.asarray(self.values(pts, t_s), dtype=np.float64)
-        if v.shape != (len(pts),):
-            raise ValueError(
-                f"field {self.name!r} returned shape {v.shape} for points of shape {pts.shape}; "
-                f"expected {(len(pts),)}"
-            )
-        if not np.all(np.isfinite(v)):
-            raise ValueError(f"field {self.name!r} returned non-finite values inside the ROI")
+        v = _checked_values(self.label, self.values(pts, t_s), pts, t_s, where=" inside the ROI")
         mean = float(w @ v)
         var = float(w @ (v - mean) ** 2)
         return mean, var
@@ -106,8 +129,11 @@ class Field(ABC):
         return self._stats(t_s)[0]
 
     def variance(self, t_s: float = 0.0) -> float:
-        """Variance of the field over the ROI [sensor units^2], the error normaliser."""
-        return self._stats(t_s)[1]
+        """Variance of the field over the ROI [sensor units^2], the error normaliser; for a
+        time-varying field at least :data:`VARIANCE_FLOOR` (static fields are checked against it
+        once, by :func:`check_field`)."""
+        var = self._stats(t_s)[1]
+        return max(var, VARIANCE_FLOOR) if self.time_varying else var
 
     def spatial_coordinate(self, points: np.ndarray) -> np.ndarray | None:
         """The paper's camera mapping of positions to a 1-D coordinate (None if it has none)."""
@@ -132,8 +158,11 @@ class RadialField(Field):
     name: str = "radial"
 
     def __post_init__(self) -> None:
-        _check_positive("radius_m", self.radius_m)
-        _check_light("peak", self.peak)
+        own = type(self).__name__
+        object.__setattr__(self, "center_m", _check_point(f"{own}.center_m", self.center_m))
+        object.__setattr__(self, "radius_m", _check_positive(f"{own}.radius_m", self.radius_m))
+        object.__setattr__(self, "peak", _check_peak(f"{own}.peak", self.peak))
+        _check_name(self.name)
 
     def values(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
         r = np.hypot(points[..., 0] - self.center_m[0], points[..., 1] - self.center_m[1])
@@ -170,8 +199,10 @@ class RampField(Field):
     name: str = "ramp"
 
     def __post_init__(self) -> None:
-        _check_positive("falloff_m", self.falloff_m)
-        _check_light("peak", self.peak)
+        own = type(self).__name__
+        object.__setattr__(self, "falloff_m", _check_positive(f"{own}.falloff_m", self.falloff_m))
+        object.__setattr__(self, "peak", _check_peak(f"{own}.peak", self.peak))
+        _check_name(self.name)
 
     def values(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
         d = np.abs(points[..., 0] - points[..., 1]) / math.sqrt(2.0)
@@ -208,21 +239,34 @@ class GaussianMixtureField(Field):
     name: str = "gaussian"
 
     def __post_init__(self) -> None:
-        means = np.asarray(self.means_m, dtype=np.float64)
-        if means.ndim != 2 or means.shape[1] != 2 or len(means) == 0:
+        own = type(self).__name__
+        try:
+            means = tuple(_check_point(f"{own}.means_m", m) for m in self.means_m)
+        except (TypeError, ValueError):
+            means = ()
+        if not means:
             raise ValueError(
-                f"means_m must be a non-empty list of (x, y) pairs, got {self.means_m}"
+                f"means_m must be a non-empty list of finite (x, y) pairs, got {self.means_m!r}"
             )
-        if len(self.sigmas_m) != len(means) or len(self.weights) != len(means):
+        try:
+            sigmas, weights = tuple(self.sigmas_m), tuple(self.weights)
+        except TypeError:
+            raise ValueError("sigmas_m and weights must be sequences of numbers, got "
+                             f"{self.sigmas_m!r} and {self.weights!r}") from None
+        if len(sigmas) != len(means) or len(weights) != len(means):
             raise ValueError(
-                f"sigmas_m ({len(self.sigmas_m)}) and weights ({len(self.weights)}) must have one "
+                f"sigmas_m ({len(sigmas)}) and weights ({len(weights)}) must have one "
                 f"entry per mean ({len(means)})"
             )
-        for s in self.sigmas_m:
-            _check_positive("sigmas_m", s)
-        if any(not math.isfinite(w) or w < 0 for w in self.weights):
-            raise ValueError(f"weights must be finite and >= 0, got {self.weights}")
-        _check_light("peak", self.peak)
+        sigmas = tuple(_check_positive(f"{own}.sigmas_m", s) for s in sigmas)
+        weights = tuple(number_between(f"{own}.weights", w, 0.0, 1e6) for w in weights)
+        if sum(weights) <= 0:
+            raise ValueError(f"weights must not all be 0 (a dark field), got {self.weights!r}")
+        object.__setattr__(self, "means_m", means)
+        object.__setattr__(self, "sigmas_m", sigmas)
+        object.__setattr__(self, "weights", weights)
+        object.__setattr__(self, "peak", _check_peak(f"{own}.peak", self.peak))
+        _check_name(self.name)
 
     def values(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
         out = np.zeros(points.shape[:-1])
@@ -248,18 +292,46 @@ class ImageField(Field):
     name: str = "image"
 
     def __post_init__(self) -> None:
-        img = np.asarray(self.image, dtype=np.float64)
+        own = type(self).__name__
+        if self.image is None:
+            raise ValueError(f"{own}.image must be a 2-D array (H, W) or (H, W, C), got None")
+        try:
+            img = np.asarray(self.image)
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{own}.image must be an array, got {type(self.image).__name__}: "
+                             f"{err}") from None
+        if img.dtype.kind not in "biuf":
+            raise ValueError(f"{own}.image must hold real numbers (or booleans), got dtype "
+                             f"{img.dtype}")
+        if img.ndim == 3:
+            channels = img.shape[-1]
+            if channels not in (1, 3, 4):
+                hint = ("; it looks channels-first (C, H, W): pass image.transpose(1, 2, 0)"
+                        if img.shape[0] in (1, 3, 4) else "")
+                raise ValueError(
+                    f"{own}.image: a 3-D image must be (H, W, C) with C = 1 (grey), 3 (RGB) or 4 "
+                    f"(RGBA, the alpha channel ignored), got shape {img.shape}{hint}"
+                )
+        img = img.astype(np.float64)
         if img.ndim == 3:
             img = img[..., :3].mean(axis=-1)
         if img.ndim != 2 or min(img.shape) < 2:
-            raise ValueError(f"image must be a 2-D array of at least 2x2, got shape {img.shape}")
+            raise ValueError(f"{own}.image must be a 2-D array of at least 2x2 (or (H, W, C)), "
+                             f"got shape {img.shape}")
         if not np.all(np.isfinite(img)):
-            raise ValueError("image must contain only finite values")
+            raise ValueError(f"{own}.image must contain only finite values")
+        if not isinstance(self.scale, bool | np.bool_):
+            raise ValueError(f"{own}.scale must be True or False, got {self.scale!r}")
+        object.__setattr__(self, "scale", bool(self.scale))
+        object.__setattr__(self, "peak", _check_light(f"{own}.peak", self.peak))
         if self.scale:
             top = img.max()
-            img = img * (self.peak / top) if top > 0 else img
+            if top > 0:
+                factor = self.peak / float(top)  # inf only if top is subnormal
+                img = img * factor if math.isfinite(factor) else img / top * self.peak
         object.__setattr__(self, "image", np.clip(img, 0.0, LIGHT_MAX))
-        _check_light("outside", self.outside)
+        object.__setattr__(self, "outside", _check_light(f"{own}.outside", self.outside))
+        _check_name(self.name)
 
     def values(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
         h = self.roi_half_width_m
@@ -288,43 +360,91 @@ class CallableField(Field):
     name: str = "callable"
 
     def __post_init__(self) -> None:
+        if isinstance(self.fn, type):
+            hint = f"; did you mean {self.fn.__name__}()?" if issubclass(self.fn, Field) else ""
+            raise ValueError(f"field must be a function f(points) -> values, got the class "
+                             f"{self.fn.__name__}{hint}")
         if not callable(self.fn):
             raise ValueError(f"field must be callable, got {type(self.fn).__name__}")
+        if not isinstance(self.time_varying, bool | np.bool_):
+            raise ValueError(f"time_varying must be True or False, got {self.time_varying!r}")
+        object.__setattr__(self, "time_varying", bool(self.time_varying))
+        _check_name(self.name)
 
     def values(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
-        out = self.fn(points, t_s) if self.time_varying else self.fn(points)
-        out = np.asarray(out, dtype=np.float64)
-        if out.shape != points.shape[:-1]:
+        """The function's values, clipped to 0..1023; ValueError naming the field if it fails
+        or returns anything but finite real numbers of the points' shape."""
+        try:
+            out = self.fn(points, t_s) if self.time_varying else self.fn(points)
+        except Exception as err:  # a user function: say which field failed, and where
             raise ValueError(
-                f"field callable returned shape {out.shape} for points of shape {points.shape}; "
-                f"expected {points.shape[:-1]}"
-            )
-        return np.clip(out, 0.0, LIGHT_MAX)
+                f"{self.label}: its function raised {type(err).__name__}: {err} (points of "
+                f"shape {np.shape(points)}, t = {t_s:g} s)"
+            ) from err
+        return np.clip(_checked_values(self.label, out, points, t_s), 0.0, LIGHT_MAX)
 
 
 @dataclass(frozen=True, eq=False)
 class MovingSourceField(Field):
-    """A time-varying field: a ``base`` field whose pattern moves at ``velocity_mps`` and whose
-    brightness is scaled by ``1 + amplitude * sin(2 pi t / period_s)`` (the paper's future
-    work: a moving or changing source). Ground truth is recomputed for every time."""
+    """A time-varying field: a ``base`` field whose pattern moves at ``velocity_mps`` (back and
+    forth within ``travel_m`` of its start, see below) and whose brightness is scaled by
+    ``1 + amplitude * sin(2 pi t / period_s)`` (the paper's future work: a moving or changing
+    source). Ground truth is recomputed for every time; the variance is never below
+    :data:`VARIANCE_FLOOR` (e.g. ``amplitude=1`` darkens the field at ``3/4 period_s``)."""
 
     base: Field = field(default_factory=lambda: RadialField())
     velocity_mps: tuple[float, float] = (0.0005, 0.0)
     amplitude: float = 0.0
     period_s: float = 600.0
+    travel_m: float | None = ROI_HALF_WIDTH_M
+    """The source turns back after moving this far from its start, and oscillates between
+    ``-travel_m`` and ``+travel_m`` along ``velocity_mps`` (a triangle wave of period
+    ``4 travel_m / |velocity|``; until the first turn the shift is exactly ``velocity t``).
+    None: it drifts on for ever, and once the pattern has left the ROI the variance is the
+    floor. The default preset (radial cone, 0.5 mm/s, 0.45 m: turns at 900 s, period 3600 s)
+    keeps its ROI variance >= 4.2e4 over the whole period (least with the cone centred)."""
     time_varying: bool = True
     name: str = "moving"
     quad_panels: int = 24
 
     def __post_init__(self) -> None:
+        own = type(self).__name__
+        if isinstance(self.base, type) and issubclass(self.base, Field):
+            raise ValueError(f"base must be a Field instance, got the class "
+                             f"{self.base.__name__}; did you mean {self.base.__name__}()?")
         if not isinstance(self.base, Field):
             raise ValueError(f"base must be a Field, got {type(self.base).__name__}")
-        if not 0.0 <= self.amplitude <= 1.0:
-            raise ValueError(f"amplitude must be in [0, 1], got {self.amplitude}")
-        _check_positive("period_s", self.period_s)
+        vel = _check_point(f"{own}.velocity_mps", self.velocity_mps)
+        if math.hypot(*vel) > 1.0:
+            raise ValueError(f"velocity_mps must have a speed <= 1 m/s, got {self.velocity_mps!r}")
+        object.__setattr__(self, "velocity_mps", vel)
+        amplitude = number_between(f"{own}.amplitude", self.amplitude, 0.0, 1.0)
+        object.__setattr__(self, "amplitude", amplitude)
+        object.__setattr__(self, "period_s", _check_positive(f"{own}.period_s", self.period_s))
+        if self.travel_m is not None:
+            travel = number_between(f"{own}.travel_m", self.travel_m, 0.0, 100.0,
+                                    low_open=True)
+            object.__setattr__(self, "travel_m", travel)
+        if self.time_varying is not True:
+            raise ValueError(f"a MovingSourceField is time-varying, got time_varying="
+                             f"{self.time_varying!r}")
+        _check_name(self.name)
+
+    def shift_m(self, t_s: float) -> np.ndarray:
+        """How far the pattern has moved at ``t_s`` [m], ``(2,)``."""
+        vel = np.asarray(self.velocity_mps, dtype=np.float64)
+        speed = math.hypot(*self.velocity_mps)
+        if self.travel_m is None or speed == 0.0:
+            return vel * t_s
+        turn_s = self.travel_m / speed  # time to the first turn
+        if t_s <= turn_s:
+            return vel * t_s
+        u = (t_s / turn_s) % 4.0  # quarter periods: out, back through the start, out, back
+        s = u if u <= 1.0 else (2.0 - u if u <= 3.0 else u - 4.0)
+        return vel * (s * turn_s)
 
     def values(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
-        shift = np.asarray(self.velocity_mps, dtype=np.float64) * t_s
+        shift = self.shift_m(t_s)
         gain = 1.0 + self.amplitude * math.sin(2.0 * math.pi * t_s / self.period_s)
         return np.clip(gain * self.base.values(points - shift, t_s), 0.0, LIGHT_MAX)
 
@@ -334,9 +454,13 @@ FIELD_NAMES = ("radial", "ramp", "gaussian", "bimodal", "moving")
 
 def make_field(spec: str | Field | Callable[..., np.ndarray] | np.ndarray) -> Field:
     """A :class:`Field` from a name in :data:`FIELD_NAMES`, a Field, an image array, or a
-    callable ``f(points) -> values``."""
+    callable ``f(points) -> values``, checked by :func:`check_field`."""
+    if isinstance(spec, type):
+        hint = f"; did you mean {spec.__name__}()?" if issubclass(spec, Field) else ""
+        raise ValueError(f"field must be one of {FIELD_NAMES}, a Field instance, an array or a "
+                         f"callable, got the class {spec.__name__}{hint}")
     if isinstance(spec, Field):
-        return spec
+        return check_field(spec)
     if isinstance(spec, str):
         presets: dict[str, Callable[[], Field]] = {
             "radial": RadialField,
@@ -351,22 +475,135 @@ def make_field(spec: str | Field | Callable[..., np.ndarray] | np.ndarray) -> Fi
         if spec not in presets:
             raise ValueError(f"field must be one of {FIELD_NAMES}, a Field, an array or a "
                              f"callable, got {spec!r}")
-        return presets[spec]()
+        return check_field(presets[spec]())
     if isinstance(spec, np.ndarray):
-        return ImageField(image=spec)
+        return check_field(ImageField(image=spec))
     if callable(spec):
-        return CallableField(fn=spec)
+        return check_field(CallableField(fn=spec))
     raise ValueError(
         f"field must be one of {FIELD_NAMES}, a Field, an array or a callable, "
         f"got {type(spec).__name__}"
     )
 
 
-def _check_positive(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+# --------------------------------------------------------------------------- checks
+def check_field(field: Field) -> Field:
+    """``field`` itself if the simulator can use it, else ValueError naming the field and the
+    problem: it must be a :class:`Field` instance (not the class); on the probe grid
+    (``PROBE_POINTS`` x ``PROBE_POINTS`` points over ``+-PROBE_HALF_WIDTH_M``, at t = 0 and, if
+    time-varying, at ``PROBE_TIMES_S``) it must return real, finite numbers of the points'
+    shape; its variance over the ROI at t = 0 must be >= :data:`VARIANCE_FLOOR`. A field that
+    passed is marked and not probed again."""
+    if isinstance(field, type):
+        hint = f"; did you mean {field.__name__}()?" if issubclass(field, Field) else ""
+        raise ValueError(f"field must be a Field instance, got the class {field.__name__}{hint}")
+    if not isinstance(field, Field):
+        raise ValueError(f"field must be a Field instance, got {type(field).__name__}")
+    if getattr(field, "_field_checked", False):
+        return field
+    label = field.label
+    grid = _probe_grid()
+    for t in PROBE_TIMES_S if field.time_varying else (0.0,):
+        pts = grid.copy()  # a function that writes into its input cannot spoil the grid
+        try:
+            out = field.values(pts, t)
+        except Exception as err:
+            if isinstance(field, CallableField) and isinstance(err, ValueError):
+                raise ValueError(f"{err} (found by probing it on a {PROBE_POINTS}x{PROBE_POINTS}"
+                                 f" grid over +-{PROBE_HALF_WIDTH_M:g} m)") from err
+            raise ValueError(f"{label} failed on the probe points (shape {grid.shape}, "
+                             f"t = {t:g} s): {type(err).__name__}: {err}") from err
+        _checked_values(label, out, grid, t, where=" on the probe grid (+-"
+                        f"{PROBE_HALF_WIDTH_M:g} m)")
+    try:
+        mean, var = field._stats(0.0)
+    except ValueError:
+        raise
+    except Exception as err:
+        raise ValueError(f"{label}: its ROI statistics failed: {type(err).__name__}: "
+                         f"{err}") from err
+    if not (math.isfinite(mean) and math.isfinite(var)):
+        raise ValueError(f"{label} has a non-finite ROI mean or variance ({mean}, {var})")
+    if var < VARIANCE_FLOOR:
+        raise ValueError(
+            f"{label} is (nearly) constant over the ROI: its variance there is {var:.3g} "
+            f"sensor units^2 (mean {mean:.4g}), below VARIANCE_FLOOR = {VARIANCE_FLOOR:g}; the "
+            "error metrics and rewards divide by this variance"
+        )
+    try:
+        object.__setattr__(field, "_field_checked", True)
+    except (AttributeError, TypeError):  # e.g. a user subclass with __slots__: check again later
+        pass
+    return field
+
+
+@lru_cache(maxsize=1)
+def _probe_grid() -> np.ndarray:
+    x = np.linspace(-PROBE_HALF_WIDTH_M, PROBE_HALF_WIDTH_M, PROBE_POINTS)
+    xx, yy = np.meshgrid(x, x, indexing="ij")
+    grid = np.stack([xx, yy], axis=-1)
+    grid.setflags(write=False)
+    return grid
+
+
+def _checked_values(label: str, out: object, points: np.ndarray, t_s: float,
+                    where: str = "") -> np.ndarray:
+    """``out`` (a field's values at ``points``) as float64, or ValueError naming ``label``:
+    real numbers, of shape ``points.shape[:-1]``, finite."""
+    arr = np.asarray(out)
+    expected = np.shape(points)[:-1]
+    if arr.dtype.kind not in "iuf":
+        raise ValueError(f"{label} returned values of dtype {arr.dtype}{where}; light values "
+                         "must be real numbers")
+    if arr.shape != expected:
+        raise ValueError(f"{label} returned shape {arr.shape} for points of shape "
+                         f"{np.shape(points)}; expected {expected}")
+    arr = arr.astype(np.float64, copy=False)
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        first = np.unravel_index(int(np.argmax(bad)), bad.shape) if bad.ndim else ()
+        x, y = np.asarray(points, dtype=np.float64)[first][:2]
+        raise ValueError(
+            f"{label} returned non-finite values (NaN or inf) at {int(bad.sum())} of {bad.size} "
+            f"points{where}, e.g. at (x, y) = ({x:.3g}, {y:.3g}) m, t = {t_s:g} s"
+        )
+    return arr
+
+
+def _check_positive(name: str, value: float) -> float:
+    """``value`` as a float if it is a finite number > 0 (not a bool)."""
+    if not (is_finite_number(value) and value > 0):
         raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
 
 
-def _check_light(name: str, value: float) -> None:
-    if not (isinstance(value, int | float) and 0.0 <= value <= LIGHT_MAX):
+def _check_light(name: str, value: float) -> float:
+    """``value`` as a float if it is a light level in ``[0, LIGHT_MAX]`` (not a bool)."""
+    if not (is_number(value) and 0.0 <= value <= LIGHT_MAX):
         raise ValueError(f"{name} must be in [0, {LIGHT_MAX:g}], got {value!r}")
+    return float(value) + 0.0
+
+
+def _check_peak(name: str, value: float) -> float:
+    """A peak light level in ``(0, LIGHT_MAX]``: a peak of 0 is a dark, constant field."""
+    if not (is_number(value) and 0.0 < value <= LIGHT_MAX):
+        raise ValueError(f"{name} must be in (0, {LIGHT_MAX:g}] (a peak of 0 is a dark, "
+                         f"constant field), got {value!r}")
+    return float(value)
+
+
+def _check_point(name: str, value: object) -> tuple[float, float]:
+    """``value`` as an ``(x, y)`` pair of finite floats."""
+    try:
+        x, y = value  # type: ignore[misc]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be an (x, y) pair of finite numbers, got {value!r}") \
+            from None
+    if not all(is_finite_number(v) for v in (x, y)):
+        raise ValueError(f"{name} must be an (x, y) pair of finite numbers, got {value!r}")
+    return (float(x) + 0.0, float(y) + 0.0)
+
+
+def _check_name(name: object) -> None:
+    if not isinstance(name, str):
+        raise ValueError(f"a field's name must be a string, got {name!r}")

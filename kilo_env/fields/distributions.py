@@ -40,7 +40,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from kilo_env.fields.base import LIGHT_MAX, ROI_HALF_WIDTH_M, Field, ImageField
+from kilo_env.fields.base import LIGHT_MAX, ROI_HALF_WIDTH_M, VARIANCE_FLOOR, Field, ImageField
 from kilo_env.fields.light import (
     Checker,
     Component,
@@ -242,7 +242,8 @@ class FieldDistribution:
 
     # ------------------------------------------------------------------ sampling
     def sample_one(self, rng: np.random.Generator) -> LightModel:
-        """One field; redraws until its z_gt is within ``z_gt_range``."""
+        """One field; redraws until its z_gt is within ``z_gt_range`` (and its ROI variance at
+        least ``VARIANCE_FLOOR``)."""
         if not isinstance(rng, np.random.Generator):
             raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
         cum = np.cumsum(self.weights) / sum(self.weights)
@@ -260,10 +261,13 @@ class FieldDistribution:
                 velocity = (speed * math.cos(heading), speed * math.sin(heading))
             model = LightModel(components=comps, background=background, gain=gain,
                                velocity_mps=velocity, name=family.type)
-            if lo <= model.z_gt(0.0) <= hi:
+            # a draw flatter than the variance floor would be rejected by check_field (never
+            # seen in the presets' draws: the least ROI variance over 300 draws of each is 436)
+            if lo <= model.z_gt(0.0) <= hi and model._stats(0.0)[1] >= VARIANCE_FLOOR:
                 return model
-        raise RuntimeError(f"no field with z_gt in {self.z_gt_range} after {self.max_tries} "
-                           f"draws of distribution {self.name!r}")
+        raise RuntimeError(f"no field with z_gt in {self.z_gt_range} and ROI variance >= "
+                           f"{VARIANCE_FLOOR:g} after {self.max_tries} draws of distribution "
+                           f"{self.name!r}")
 
     def sample(self, rng: np.random.Generator, n: int) -> list[LightModel]:
         """``n`` fields (one per swarm), drawn in order."""

@@ -53,6 +53,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from kilo_env.backend import HAVE_NUMBA, njit, resolve
+from kilo_env.checks import is_finite_number
 from kilo_env.fields.base import (
     LIGHT_MAX,
     QUAD_ORDER,
@@ -75,9 +76,9 @@ DRIFT_QUAD_PANELS = 24
 
 # =========================================================================== components
 def _finite(owner: str, name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+    if not is_finite_number(value):
         raise ValueError(f"{owner}.{name} must be a finite number, got {value!r}")
-    return float(value)
+    return float(value) + 0.0
 
 
 def _positive(owner: str, name: str, value: Any) -> float:
@@ -137,8 +138,8 @@ class Cone(Component):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center_m", _point("Cone", "center_m", self.center_m))
-        _positive("Cone", "radius_m", self.radius_m)
-        _non_negative("Cone", "peak", self.peak)
+        object.__setattr__(self, "radius_m", _positive("Cone", "radius_m", self.radius_m))
+        object.__setattr__(self, "peak", _non_negative("Cone", "peak", self.peak))
 
     def packed(self) -> tuple[float, ...]:
         return (*self.center_m, float(self.radius_m), float(self.peak), 0.0)
@@ -153,10 +154,10 @@ class _Lined(Component):
 
     def __post_init__(self) -> None:
         name = type(self).__name__
-        _finite(name, "angle_rad", self.angle_rad)
-        _finite(name, "offset_m", self.offset_m)
-        _positive(name, "width_m", self.width_m)
-        _non_negative(name, "peak", self.peak)
+        object.__setattr__(self, "angle_rad", _finite(name, "angle_rad", self.angle_rad))
+        object.__setattr__(self, "offset_m", _finite(name, "offset_m", self.offset_m))
+        object.__setattr__(self, "width_m", _positive(name, "width_m", self.width_m))
+        object.__setattr__(self, "peak", _non_negative(name, "peak", self.peak))
 
     def packed(self) -> tuple[float, ...]:
         return (*_normal(float(self.angle_rad)), float(self.offset_m), float(self.width_m),
@@ -193,8 +194,9 @@ class Gaussian(Component):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center_m", _point("Gaussian", "center_m", self.center_m))
-        _positive("Gaussian", "sigma_m", self.sigma_m)
-        _non_negative("Gaussian", "amplitude", self.amplitude)
+        object.__setattr__(self, "sigma_m", _positive("Gaussian", "sigma_m", self.sigma_m))
+        object.__setattr__(self, "amplitude",
+                           _non_negative("Gaussian", "amplitude", self.amplitude))
 
     def packed(self) -> tuple[float, ...]:
         return (*self.center_m, float(self.sigma_m), float(self.amplitude), 0.0)
@@ -213,9 +215,9 @@ class Ring(Component):
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "center_m", _point("Ring", "center_m", self.center_m))
-        _non_negative("Ring", "radius_m", self.radius_m)
-        _positive("Ring", "width_m", self.width_m)
-        _non_negative("Ring", "peak", self.peak)
+        object.__setattr__(self, "radius_m", _non_negative("Ring", "radius_m", self.radius_m))
+        object.__setattr__(self, "width_m", _positive("Ring", "width_m", self.width_m))
+        object.__setattr__(self, "peak", _non_negative("Ring", "peak", self.peak))
 
     def packed(self) -> tuple[float, ...]:
         return (*self.center_m, float(self.radius_m), float(self.width_m), float(self.peak))
@@ -584,6 +586,10 @@ class FieldBatch:
     ``variance(t_s) -> (B,)``; ``replace(swarms, fields)``; ``batch[b] -> Field``.
     ``backend``: ``"numpy"``, ``"numba"`` or None (the current default of
     :mod:`kilo_env.backend`, looked up at every call).
+
+    A container: it does not probe its fields. The simulator's entry points do
+    (:func:`~kilo_env.fields.check_field` in ``SwarmConfig(field=...)``, ``make_field`` and
+    ``SwarmSim.reset(fields=...)``; distribution draws are redrawn below the variance floor).
     """
 
     def __init__(self, fields: Iterable[Field], backend: str | None = None) -> None:
