@@ -32,6 +32,10 @@ from kilo_env.fields import (
     field_from_dict,
     make_field,
 )
+from kilo_env.timing import per_step
+
+RADIO_MODELS = ("independent", "crowded")
+"""The values of ``SwarmConfig.radio`` (described in ``kilo_env.messages``)."""
 
 
 class Bound(NamedTuple):
@@ -76,6 +80,7 @@ SWARM_BOUNDS: dict[str, Bound] = {
                                 "10 % [Kilosim]; the leg factors are clipped to 0.2..2 anyway"),
     "motion_noise": Bound(0.0, 1.0, False, "0.5 [fork]; > 1 would reverse a leg"),
     "p_success": Bound(0.0, 1.0, False, "a probability"),
+    "radio_edge_start": Bound(0.0, 1.0, False, "a fraction of r_comm_m; 1 = no edge loss"),
     "distance_noise_mm": Bound(0.0, 1000.0, False, "2 mm [K12]; a 1 m error is meaningless"),
     "min_distance_mm": Bound(0.0, 1000.0, False, "33 mm (touching) [K12]"),
     "light_noise": Bound(0.0, LIGHT_MAX, False,
@@ -128,6 +133,19 @@ class SwarmConfig:
     """Broadcasts per second per robot [kilolib: one per 0.5 s]."""
     p_success: float = 0.8
     """Probability that one message from a robot in range is received [Kilombo examples: 0.8]."""
+    radio: str = "independent"
+    """The radio model (``kilo_env.messages``): ``"independent"`` (every broadcast gets through
+    with ``p_success``; the default, since a Kilobot's carrier sense with back-off keeps
+    collisions rare at ~2 messages a second [K12, kilolib]) or ``"crowded"`` (a broadcast
+    succeeds with ``p_success / (k + 1)``, ``k`` the other robots in range of the sender
+    [ARGoS Kilobot plugin])."""
+    radio_edge_start: float = 1.0
+    """Fraction of ``r_comm_m`` beyond which a broadcast's success falls linearly to 0 at
+    ``r_comm_m``; 1 = no edge loss (the default: no source gives the shape)."""
+    robot_integers: bool = False
+    """The robot's integer semantics: light in whole ADC units, distances in whole mm, and
+    neighbour estimates in the 1/32 steps of the message payload (``kilo_env.payload``), as
+    the exported firmware sees them (``kilo-env export``)."""
     distance_noise_mm: float = 2.0
     """Std of the distance estimate's Gaussian error [mm] [K12: +-2 mm; Kilombo: 2 mm]."""
     min_distance_mm: float = 33.0
@@ -160,6 +178,11 @@ class SwarmConfig:
                                         low_open=bound.low_open)
             object.__setattr__(self, name, value)
         object.__setattr__(self, "field", _field_or_error(self.field))
+        if self.radio not in RADIO_MODELS:
+            raise ValueError(f"radio must be one of {RADIO_MODELS}, got {self.radio!r}")
+        if not isinstance(self.robot_integers, bool | np.bool_):
+            raise ValueError(f"robot_integers must be True or False, got {self.robot_integers!r}")
+        object.__setattr__(self, "robot_integers", bool(self.robot_integers))
         if self.neighbour_memory + self.firmware_neighbour_weight > 1.0:
             raise ValueError(
                 "neighbour_memory + firmware_neighbour_weight must be <= 1, got "
@@ -172,9 +195,10 @@ class SwarmConfig:
             )
 
     @property
-    def messages_per_step(self) -> int:
-        """Broadcast attempts per robot per control step (at least one)."""
-        return max(1, round(self.message_rate_hz * self.dt_s))
+    def messages_per_step(self) -> float:
+        """Broadcasts per robot per control step, ``message_rate_hz * dt_s`` (may be a
+        fraction: at ``dt_s = 0.1`` and 2 Hz a robot broadcasts in one step of five)."""
+        return per_step(self.message_rate_hz, self.dt_s)
 
     @property
     def turn_rate_radps(self) -> float:
@@ -182,7 +206,9 @@ class SwarmConfig:
 
     @property
     def p_heard(self) -> float:
-        """Probability that a robot in range is heard at least once in a control step."""
+        """Probability that a robot in range is heard at least once in a control step:
+        ``1 - (1 - p_success) ** (message_rate_hz * dt_s)``, so that the chance of hearing a
+        neighbour within one second is the same at every ``dt_s`` (the rate is in Hz)."""
         return 1.0 - (1.0 - self.p_success) ** self.messages_per_step
 
 

@@ -129,6 +129,7 @@ class SwarmSim:
         self._links_pos = np.full((b, n, 2), np.nan)  # the positions self.links were found at
         self._step_params: tuple | None = None  # plain(stepper.StepParams), made at the first step
         self._message_params = plain(messages.params(config))
+        self._no_degrees = np.zeros(0, dtype=np.int64)  # the default radio reads no degrees
         self._contact_stats = np.zeros(len(CONTACT_STATS), dtype=np.int64)
         self._true_light = np.zeros((b, n))  # the noise-free field of the last light reading
 
@@ -355,12 +356,13 @@ class SwarmSim:
         idx = slice(None) if swarms is None else swarms
         self._true_light[idx] = vals
         sigma = float(self.config.light_noise)
+        whole = bool(self.config.robot_integers)
         if swarms is None and self.backend == "numba":
             sensing.light_kernel(self._true_light, noise, sigma, self.light, self.light_prev,
-                                 LIGHT_MAX)
+                                 LIGHT_MAX, whole)
             return
         self.light_prev[idx] = self.light[idx]
-        self.light[idx] = sensing.read_light(vals, noise, self.config.light_noise)
+        self.light[idx] = sensing.read_light(vals, noise, self.config.light_noise, whole)
 
     def _sense_messages(self, swarms: np.ndarray | None = None, links: Pairs | None = None
                         ) -> None:
@@ -377,24 +379,26 @@ class SwarmSim:
         u, g = self._draw_message_noise(2 * links.n)
         prm, k = self._message_params, self.max_neighbours
         names = messages.Tables._fields
+        est = messages.payload_estimates(
+            self.config, self.estimate if swarms is None else self.estimate[idx])
+        deg = (self._no_degrees if messages.simple(prm)
+               else messages.sender_degrees(links, len(idx) * self.n_robots))
         if self.backend == "numba":
             if swarms is None:  # the kernel writes the tables in place
                 tables = (self.heard_count, self.heard_sum, self.nb_mask, self.nb_dist_mm,
                           self.nb_estimate, self.nb_signal)  # messages.Tables, as a plain tuple
                 threads = min(_backend.get_threads(), self.n_swarms)
-                args = (links.i, links.j, links.dist, u, g, prm, self.estimate, self.signal,
-                        tables)
+                args = (links.i, links.j, links.dist, u, g, prm, est, self.signal, tables, deg)
                 if threads < 2:
                     messages.deliver_kernel(*args)
                 else:
                     messages.deliver_parallel(*args, threads)
                 return
             tables = messages.empty_tables(len(idx), self.n_robots, k)
-            messages.deliver_kernel(links.i, links.j, links.dist, u, g, prm, self.estimate[idx],
-                                    self.signal[idx], tables)
+            messages.deliver_kernel(links.i, links.j, links.dist, u, g, prm, est,
+                                    self.signal[idx], tables, deg)
         else:
-            tables = messages.deliver_numpy(links, u, g, prm, self.estimate[idx],
-                                            self.signal[idx], k)
+            tables = messages.deliver_numpy(links, u, g, prm, est, self.signal[idx], k, deg)
         for name, values in zip(names, tables, strict=True):
             getattr(self, name)[idx] = values
 

@@ -1,12 +1,27 @@
 """Messages: who hears whom this step, and the neighbour tables built from what was heard.
 
-Owns: the message loss model (a message gets through with ``p_heard``, at least one of
-``messages_per_step`` broadcasts), the distance noise (``distance_noise_mm``, floored at
+Owns: the radio model, the distance noise (``distance_noise_mm``, floored at
 ``min_distance_mm``), the heard counts and sums, and the K-nearest neighbour tables: the
 numpy reference :func:`deliver_numpy`, :class:`MessageParams`, :class:`Tables` and the numba
 kernels :func:`deliver_kernel` / :func:`deliver_parallel`. The random draws (``u``:
 loss, ``g``: distance noise, one of each per message) are made by the caller, in the order
 ``kilo_env.core`` defines.
+
+The radio (``SwarmConfig.radio``): each robot broadcasts ``m = message_rate_hz * dt_s`` times
+per step; a receiver in range hears a sender if at least one broadcast gets through:
+``p = 1 - (1 - p_b) ** m`` with, per broadcast,
+
+============ ==============================================================================
+independent  ``p_b = p_success`` (the default: on a real Kilobot carrier sense with back-off
+             keeps collisions rare at ~2 messages a second [K12, kilolib])
+crowded      ``p_b = p_success / (k + 1)``, ``k`` the other robots in range of the sender,
+             all broadcasting at the same rate: no carrier sense [ARGoS Kilobot plugin]
+============ ==============================================================================
+
+``radio_edge_start < 1`` makes ``p_b`` fall linearly from ``radio_edge_start * r_comm_m`` to
+0 at ``r_comm_m`` (no source gives the shape; off by default, for sensitivity studies).
+``robot_integers=True`` delivers what a Kilobot's 9-byte payload and ``estimate_distance()``
+carry: estimates in steps of 1/32 (:mod:`kilo_env.payload`) and distances in whole mm.
 """
 
 from __future__ import annotations
@@ -17,20 +32,61 @@ import numpy as np
 
 from kilo_env.backend import njit, run_chunks
 from kilo_env.pairs import Pairs, swarm_offsets
+from kilo_env.payload import quantise_estimate
 
 
 class MessageParams(NamedTuple):
     """The scalars of the message model."""
 
-    p_heard: float
+    p_heard: float  # independent, no edge: P(heard in a step), the same for every message
     noise_mm: float
     min_mm: float
+    crowded: bool
+    p_success: float  # per broadcast
+    per_step: float  # broadcasts per step
+    edge_mm: float  # p_b falls linearly from here ...
+    r_comm_mm: float  # ... to 0 here
+    int_mm: bool  # distances in whole mm
 
 
 def params(cfg) -> MessageParams:
     """The message model parameters of a :class:`~kilo_env.config.SwarmConfig`."""
+    r_mm = float(cfg.r_comm_m) * 1000.0
     return MessageParams(float(cfg.p_heard), float(cfg.distance_noise_mm),
-                         float(cfg.min_distance_mm))
+                         float(cfg.min_distance_mm), cfg.radio == "crowded",
+                         float(cfg.p_success), float(cfg.messages_per_step),
+                         float(cfg.radio_edge_start) * r_mm, r_mm, bool(cfg.robot_integers))
+
+
+def simple(prm: MessageParams | tuple) -> bool:
+    """Whether every message has the same success probability ``p_heard`` (the default
+    model: no crowding, no edge loss)."""
+    return not prm[3] and not prm[6] < prm[7]
+
+
+def payload_estimates(cfg, est: np.ndarray) -> np.ndarray:
+    """The estimates as the receivers get them: quantised with ``robot_integers``."""
+    return quantise_estimate(est) if cfg.robot_integers else est
+
+
+def sender_degrees(links: Pairs, n_flat: int) -> np.ndarray:
+    """How many robots are in range of each robot (flat over swarms), int64."""
+    return (np.bincount(links.i, minlength=n_flat) + np.bincount(links.j, minlength=n_flat)
+            ).astype(np.int64)
+
+
+@njit(cache=True, inline="always")
+def _p_message(prm, d_mm, k_sender):
+    """P(a receiver at ``d_mm`` hears a sender with ``k_sender`` robots in range) in a step."""
+    p_heard, _, _, crowded, p_success, per_step, edge_mm, r_mm, _ = prm
+    if not crowded and not edge_mm < r_mm:
+        return p_heard
+    pb = p_success
+    if crowded:
+        pb = pb / (k_sender + 1.0)
+    if edge_mm < r_mm and d_mm > edge_mm:
+        pb = pb * max(0.0, (r_mm - d_mm) / (r_mm - edge_mm))
+    return 1.0 - (1.0 - pb) ** per_step
 
 
 class Tables(NamedTuple):
@@ -51,19 +107,32 @@ def empty_tables(m: int, n: int, k: int) -> Tables:
 
 
 def deliver_numpy(links: Pairs, u: np.ndarray, g: np.ndarray, prm: MessageParams,
-                  est: np.ndarray, sig: np.ndarray, k: int) -> Tables:
-    """The tables of ``M`` swarms (``est``, ``sig`` ``(M, N)``) after the messages over
-    ``links`` (flat over those swarms) with draws ``u``, ``g`` (``2 L`` each; numpy
-    reference)."""
+                  est: np.ndarray, sig: np.ndarray, k: int, deg: np.ndarray | None = None
+                  ) -> Tables:
+    """The tables of ``M`` swarms (``est``, ``sig`` ``(M, N)``: what the senders broadcast)
+    after the messages over ``links`` (flat over those swarms) with draws ``u``, ``g``
+    (``2 L`` each); ``deg``: :func:`sender_degrees` (for the crowded radio). Numpy
+    reference."""
     m, n = est.shape
     recv = np.concatenate([links.i, links.j])
     send = np.concatenate([links.j, links.i])
     dist_mm = np.concatenate([links.dist, links.dist]) * 1000.0
-    p_heard, noise_mm, min_mm = prm  # a MessageParams or its plain tuple
-    got = u < p_heard
+    p_heard, noise_mm, min_mm, crowded, p_success, per_step, edge_mm, r_mm, int_mm = prm
+    if simple(prm):
+        got = u < p_heard
+    else:
+        pb = np.full(len(recv), p_success)
+        if crowded:
+            pb = pb / (deg[send] + 1.0)
+        if edge_mm < r_mm:
+            pb = np.where(dist_mm > edge_mm,
+                          pb * np.maximum(0.0, (r_mm - dist_mm) / (r_mm - edge_mm)), pb)
+        got = u < 1.0 - (1.0 - pb) ** per_step
     noise = g * noise_mm
     recv, send = recv[got], send[got]
     dist_mm = np.maximum(dist_mm[got] + noise[got], min_mm)
+    if int_mm:
+        dist_mm = np.rint(dist_mm)
     est = est.reshape(-1)
     n_flat = m * n
     heard_count = np.bincount(recv, minlength=n_flat).reshape(m, n)
@@ -89,11 +158,13 @@ def deliver_numpy(links: Pairs, u: np.ndarray, g: np.ndarray, prm: MessageParams
 
 
 @njit(cache=True)
-def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables):
+def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg):
     """:func:`deliver_kernel` for swarms ``lo .. hi - 1``; their links are
     ``offs[s] .. offs[s + 1]`` (both robots of a link are in one swarm)."""
     heard_count, heard_sum, nb_mask, nb_dist, nb_est, nb_sig = tables
-    p_heard, noise_mm, min_mm = prm
+    p_heard, noise_mm, min_mm = prm[0], prm[1], prm[2]
+    uniform = not prm[3] and not prm[6] < prm[7]
+    int_mm = prm[8]
     n = heard_count.shape[1]
     k_max = nb_mask.shape[2]
     n_links = li.shape[0]
@@ -108,18 +179,23 @@ def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables):
         for side in range(2):  # the numpy order: every (i -> j) message, then every (j -> i)
             for e0 in range(offs[b], offs[b + 1]):
                 e = e0 + side * n_links
-                if not u[e] < p_heard:
-                    continue
                 if side == 0:
                     rk = li[e0] - base
                     s = lj[e0]
                 else:
                     rk = lj[e0] - base
                     s = li[e0]
+                if uniform:
+                    if not u[e] < p_heard:
+                        continue
+                elif not u[e] < _p_message(prm, ld[e0] * 1000.0, deg[s]):
+                    continue
                 sk = s - base
                 heard_count[b, rk] += 1
                 heard_sum[b, rk] += est[b, sk]
                 dmm = max(ld[e0] * 1000.0 + g[e] * noise_mm, min_mm)
+                if int_mm:
+                    dmm = np.rint(dmm)
                 f = filled[rk]
                 # insert after every listed entry with distance <= dmm
                 w = f
@@ -151,7 +227,7 @@ def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables):
 
 
 @njit(cache=True)
-def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables):
+def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables, deg):
     """Deliver messages over links ``(li, lj, ld)`` (flat indices ``b * N + k`` over the
     swarms of the ``(M, N)`` arrays, sorted) and fill ``tables`` (:class:`Tables`) in place,
     as :func:`deliver_numpy`.
@@ -160,20 +236,22 @@ def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables):
     ``(lj[e - L], li[e - L])`` after; it gets through when ``u[e] < p_heard`` with distance
     ``max(1000 d + g[e] noise_mm, min_mm)``. Each receiver's table lists its K nearest by
     that distance, ties in message order (numpy's stable lexsort). ``prm`` and ``tables``
-    may be plain tuples (cheaper to call: :func:`kilo_env.backend.plain`)."""
+    may be plain tuples (cheaper to call: :func:`kilo_env.backend.plain`). ``deg``:
+    :func:`sender_degrees` (read by the crowded radio only)."""
     m_sw = tables[0].shape[0]
     offs = swarm_offsets(li, m_sw, tables[0].shape[1])
-    _deliver_swarms(0, m_sw, offs, li, lj, ld, u, g, prm, est, sig, tables)
+    _deliver_swarms(0, m_sw, offs, li, lj, ld, u, g, prm, est, sig, tables, deg)
 
 
 @njit(cache=True, nogil=True)
-def deliver_chunk(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables):
+def deliver_chunk(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg):
     """Swarms ``lo .. hi - 1`` of :func:`deliver_kernel`, without the GIL."""
-    _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables)
+    _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg)
 
 
-def deliver_parallel(li, lj, ld, u, g, prm, est, sig, tables, chunks: int) -> None:
+def deliver_parallel(li, lj, ld, u, g, prm, est, sig, tables, deg, chunks: int) -> None:
     """:func:`deliver_kernel` with the swarms split into ``chunks`` run on threads."""
     m_sw, n = tables[0].shape
     offs = swarm_offsets(li, m_sw, n)
-    run_chunks(deliver_chunk, m_sw, chunks, offs, li, lj, ld, u, g, prm, est, sig, tables)
+    run_chunks(deliver_chunk, m_sw, chunks, offs, li, lj, ld, u, g, prm, est, sig, tables,
+               deg)

@@ -23,16 +23,20 @@ def field_at(fields: FieldBatch, pos: np.ndarray, times: np.ndarray,
     return fields.values(pos, times, swarms=swarms)
 
 
-def read_light(vals: np.ndarray, noise: np.ndarray, sigma: float) -> np.ndarray:
-    """Readings ``clip(vals + sigma * noise, 0, LIGHT_MAX)`` (numpy reference)."""
-    return np.clip(vals + sigma * noise, 0.0, LIGHT_MAX)
+def read_light(vals: np.ndarray, noise: np.ndarray, sigma: float, whole: bool = False
+               ) -> np.ndarray:
+    """Readings ``clip(vals + sigma * noise, 0, LIGHT_MAX)`` (numpy reference); ``whole``:
+    rounded to whole sensor units, as the robot's 10-bit ADC gives them."""
+    out = np.clip(vals + sigma * noise, 0.0, LIGHT_MAX)
+    return np.rint(out) if whole else out
 
 
 @njit(cache=True)
-def light_kernel(vals, lnoise, sigma, light, light_prev, light_max):
-    """``light_prev = light; light = clip(vals + sigma * noise, 0, light_max)``, ``(B, N)``."""
+def light_kernel(vals, lnoise, sigma, light, light_prev, light_max, whole):
+    """``light_prev = light; light = clip(vals + sigma * noise, 0, light_max)``, ``(B, N)``;
+    rounded to whole units if ``whole``."""
     for b in range(vals.shape[0]):
         for k in range(vals.shape[1]):
             light_prev[b, k] = light[b, k]
-            x = vals[b, k] + sigma * lnoise[b, k]
-            light[b, k] = min(max(x, 0.0), light_max)
+            x = min(max(vals[b, k] + sigma * lnoise[b, k], 0.0), light_max)
+            light[b, k] = np.rint(x) if whole else x

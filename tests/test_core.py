@@ -284,12 +284,14 @@ def test_distance_never_below_touching():
     assert np.mean(reported == 33.0) == pytest.approx(0.5, abs=0.03)
 
 
-@pytest.mark.parametrize(("p_success", "dt_s"), [(0.5, 1.0), (0.8, 1.0), (0.5, 0.5)])
+@pytest.mark.parametrize(("p_success", "dt_s"), [(0.5, 1.0), (0.8, 1.0), (0.5, 0.5),
+                                                 (0.8, 0.1)])
 def test_message_loss_rate(p_success, dt_s):
+    """Two broadcasts a second at every dt_s: P(heard in a step) = 1 - (1 - p) ** (2 dt)."""
     sim = make_sim(n_robots=40, p_success=p_success, dt_s=dt_s, seed=10)
     k = np.arange(40)
     sim.pos[0] = np.stack([k % 8, k // 8], axis=-1) * 0.06  # in range: 60 mm and 85 mm
-    m = max(1, round(2.0 * dt_s))  # about two broadcasts a second
+    m = 2.0 * dt_s  # broadcasts per step, a fraction below 0.5 s
     expected = 1.0 - (1.0 - p_success) ** m
     assert sim.config.messages_per_step == m
     assert sim.config.p_heard == pytest.approx(expected)
