@@ -34,6 +34,8 @@ from kilo_env.fields import (
 )
 from kilo_env.timing import per_step
 
+NOISE_REDRAWS = ("step", "substep")
+"""The values of ``SwarmConfig.motion_noise_redraw``."""
 RADIO_MODELS = ("independent", "crowded")
 """The values of ``SwarmConfig.radio`` (described in ``kilo_env.messages``)."""
 
@@ -125,8 +127,14 @@ class SwarmConfig:
     calibration_spread: float = 0.1
     """Std of each robot's per-leg speed factor around 1 (fixed per robot) [Kilosim: 10 %]."""
     motion_noise: float = 0.5
-    """Each leg's speed is multiplied by ``1 + U(-a, a)``, redrawn every control step [fork:
-    a = 0.5]. Unequal legs make the heading drift while moving forward."""
+    """Each leg's speed is multiplied by ``1 + U(-a, a)`` (redrawn as ``motion_noise_redraw``
+    says) [fork: a = 0.5]. Unequal legs make the heading drift while moving forward."""
+    motion_noise_redraw: str = "step"
+    """When the leg noise is redrawn: ``"step"`` (every control step; the default) or
+    ``"substep"`` (every physics substep, ``dt_s / substeps`` = 0.1 s by default, as the
+    authors' ARGoS fork redraws it every tick [fork]). ``"substep"`` draws ten times the
+    numbers (+7 % step time at 64 x 40) and changes the Fig. 5 end state (docs/RESULTS.md,
+    "Sensitivity"), so the default stays the one the figures were made with."""
     r_comm_m: float = 0.10
     """Communication range [m] [paper, ARGoS: 0.10 m]."""
     message_rate_hz: float = 2.0
@@ -178,6 +186,9 @@ class SwarmConfig:
                                         low_open=bound.low_open)
             object.__setattr__(self, name, value)
         object.__setattr__(self, "field", _field_or_error(self.field))
+        if self.motion_noise_redraw not in NOISE_REDRAWS:
+            raise ValueError(f"motion_noise_redraw must be one of {NOISE_REDRAWS}, "
+                             f"got {self.motion_noise_redraw!r}")
         if self.radio not in RADIO_MODELS:
             raise ValueError(f"radio must be one of {RADIO_MODELS}, got {self.radio!r}")
         if not isinstance(self.robot_integers, bool | np.bool_):

@@ -315,10 +315,12 @@ class SwarmSim:
     # The one order of the draws, both backends: per step motion noise, light noise, then per
     # message (2 per link: i -> j for every link, then j -> i) loss, then distance noise.
     def _draw_step_noise(self) -> tuple[np.ndarray, np.ndarray]:
-        """A step's first draws: per-leg motion noise ``U(-a, a)`` ``(B, N, 2)``, then the
-        light noise ``(B, N)``."""
+        """A step's first draws: per-leg motion noise ``U(-a, a)`` ``(B, N, R, 2)`` (``R``:
+        1, or one per substep with ``motion_noise_redraw="substep"``), then the light noise
+        ``(B, N)``."""
         cfg, b, n = self.config, self.n_swarms, self.n_robots
-        unoise = self.rng.uniform(-cfg.motion_noise, cfg.motion_noise, size=(b, n, 2))
+        unoise = self.rng.uniform(-cfg.motion_noise, cfg.motion_noise,
+                                  size=(b, n, motion.noise_draws(cfg), 2))
         return unoise, self._draw_light_noise(b)
 
     def _draw_light_noise(self, m: int) -> np.ndarray:

@@ -1,7 +1,8 @@
 """The leg drive: how each robot moves under its motion primitive in one control step.
 
 Owns: the numpy reference :func:`drive` (differential leg drive with per-robot calibration
-and per-step noise, ``substeps`` exact arcs, contacts resolved after every substep),
+and leg noise redrawn every step or every substep, ``substeps`` exact arcs, contacts resolved
+after every substep),
 :class:`MotionParams` and the numba kernels :func:`swarm_velocities` / :func:`substep` (one
 swarm; the step driver resolves contacts between substeps as :func:`drive` does).
 """
@@ -33,22 +34,36 @@ def params(cfg) -> MotionParams:
                         float(cfg.wheelbase_m), float(cfg.dt_s / cfg.substeps), int(cfg.substeps))
 
 
-def drive(cfg, pos: np.ndarray, heading: np.ndarray, motion: np.ndarray, leg_gain: np.ndarray,
-          unoise: np.ndarray) -> np.ndarray:
-    """Move every robot one control step (``pos`` in place); returns the new heading.
-    ``unoise``: the per-leg noise ``U(-a, a)`` ``(B, N, 2)`` (numpy reference)."""
+def _legs(cfg, motion: np.ndarray, leg_gain: np.ndarray, noise: np.ndarray):
+    """``(v, omega, turning, safe_omega)`` of every robot for leg noise ``noise`` (B, N, 2)."""
     v_turn = cfg.turn_rate_radps * cfg.wheelbase_m
     legs = np.zeros(motion.shape + (2,))  # (left, right) leg speeds [m/s]
     legs[motion == Motion.FORWARD] = cfg.forward_speed_mps
     legs[motion == Motion.LEFT] = (0.0, v_turn)
     legs[motion == Motion.RIGHT] = (v_turn, 0.0)
-    legs *= leg_gain * (1.0 + unoise)
+    legs *= leg_gain * (1.0 + noise)
     v = legs.mean(axis=-1)
     omega = (legs[..., 1] - legs[..., 0]) / cfg.wheelbase_m
-    h = cfg.dt_s / cfg.substeps
     turning = np.abs(omega) > 1e-12
-    safe_omega = np.where(turning, omega, 1.0)
-    for _ in range(cfg.substeps):
+    return v, omega, turning, np.where(turning, omega, 1.0)
+
+
+def noise_draws(cfg) -> int:
+    """Leg-noise draws per robot and control step: 1, or one per substep
+    (``motion_noise_redraw="substep"``)."""
+    return int(cfg.substeps) if cfg.motion_noise_redraw == "substep" else 1
+
+
+def drive(cfg, pos: np.ndarray, heading: np.ndarray, motion: np.ndarray, leg_gain: np.ndarray,
+          unoise: np.ndarray) -> np.ndarray:
+    """Move every robot one control step (``pos`` in place); returns the new heading.
+    ``unoise``: the per-leg noise ``U(-a, a)`` ``(B, N, R, 2)``, ``R = noise_draws(cfg)``:
+    one draw for the whole step, or one per substep (numpy reference)."""
+    h = cfg.dt_s / cfg.substeps
+    v, omega, turning, safe_omega = _legs(cfg, motion, leg_gain, unoise[..., 0, :])
+    for sub in range(cfg.substeps):
+        if sub > 0 and unoise.shape[-2] > 1:
+            v, omega, turning, safe_omega = _legs(cfg, motion, leg_gain, unoise[..., sub, :])
         th0 = heading
         th1 = th0 + omega * h
         arc = v / safe_omega
@@ -62,9 +77,9 @@ def drive(cfg, pos: np.ndarray, heading: np.ndarray, motion: np.ndarray, leg_gai
 
 
 @njit(cache=True, inline="always")
-def swarm_velocities(s, prm, actions, leg_gain, unoise, heading, th, v_lin, omega, arc,
-                     turning):
-    """Speed, turn rate and arc radius of every robot of swarm ``s``; ``th`` = its heading."""
+def swarm_velocities(s, prm, actions, leg_gain, unoise, r, v_lin, omega, arc, turning):
+    """Speed, turn rate and arc radius of every robot of swarm ``s`` with the leg noise
+    ``unoise[s, :, r]``."""
     for k in range(leg_gain.shape[1]):
         m = actions[s, k, 0]
         if m == 1:
@@ -79,15 +94,14 @@ def swarm_velocities(s, prm, actions, leg_gain, unoise, heading, th, v_lin, omeg
         else:
             l0 = 0.0
             l1 = 0.0
-        l0 = l0 * (leg_gain[s, k, 0] * (1.0 + unoise[s, k, 0]))
-        l1 = l1 * (leg_gain[s, k, 1] * (1.0 + unoise[s, k, 1]))
+        l0 = l0 * (leg_gain[s, k, 0] * (1.0 + unoise[s, k, r, 0]))
+        l1 = l1 * (leg_gain[s, k, 1] * (1.0 + unoise[s, k, r, 1]))
         v_lin[k] = (l0 + l1) / 2.0
         om = (l1 - l0) / prm.wheelbase
         omega[k] = om
         t = abs(om) > 1e-12
         turning[k] = t
         arc[k] = v_lin[k] / (om if t else 1.0)
-        th[k] = heading[s, k]
 
 
 @njit(cache=True, inline="always")

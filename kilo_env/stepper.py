@@ -52,7 +52,7 @@ class StepState(NamedTuple):
     pos: np.ndarray
     heading: np.ndarray
     leg_gain: np.ndarray
-    unoise: np.ndarray  # (B, N, 2) per-leg motion noise U(-a, a)
+    unoise: np.ndarray  # (B, N, R, 2) per-leg motion noise U(-a, a), R draws per step
     signal: np.ndarray
     last_action: np.ndarray
     links_i: np.ndarray  # the current links (flat, sorted) ...
@@ -129,9 +129,15 @@ def _step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, stats, link_c
                 built = True
         seed = (st.links_i, st.links_j, offs[s], offs[s + 1], s * n, st.links_pos[s],
                 prm.seed_slack2 if built else -1.0)  # links found elsewhere: no superset
-        swarm_velocities(s, prm.motion, st.actions, st.leg_gain, st.unoise, st.heading, th,
-                         v_lin, omega, arc, turning)
+        for k in range(n):
+            th[k] = st.heading[s, k]
+        redraw = st.unoise.shape[2] > 1  # a leg-noise draw per substep
+        swarm_velocities(s, prm.motion, st.actions, st.leg_gain, st.unoise, 0, v_lin, omega,
+                         arc, turning)
         for sub in range(prm.motion.substeps):
+            if redraw and sub > 0:
+                swarm_velocities(s, prm.motion, st.actions, st.leg_gain, st.unoise, sub, v_lin,
+                                 omega, arc, turning)
             substep(sub, prm.motion, p, th, v_lin, omega, arc, turning, th_prev, sin_prev,
                     cos_prev)
             ncand, built, stamp, ints, floats = resolve_one(p, cp, ncand, built, stamp, ints,

@@ -115,9 +115,9 @@ def test_forward_speed_exact_without_noise():
     assert sim.config.forward_speed_mps == pytest.approx(0.01)  # docs/SOURCES.md: ~1 cm/s
 
 
-def test_forward_speed_with_default_noise_is_about_1_cm_per_s():
+def _forward_spread(redraw):
     # 2000 one-robot swarms: robots can never collide.
-    sim = make_sim(n_swarms=2000, n_robots=1, seed=1)
+    sim = make_sim(n_swarms=2000, n_robots=1, seed=1, motion_noise_redraw=redraw)
     speeds, turns = [], []
     for _ in range(10):
         p0, h0 = sim.pos.copy(), sim.heading.copy()
@@ -125,13 +125,25 @@ def test_forward_speed_with_default_noise_is_about_1_cm_per_s():
         d = sim.pos - p0
         speeds.append(np.hypot(d[..., 0], d[..., 1]) / sim.config.dt_s)
         turns.append(wrap(sim.heading - h0))
-    speeds = np.concatenate(speeds).ravel()
-    turns = np.concatenate(turns).ravel()
+    return np.concatenate(speeds).ravel(), np.concatenate(turns).ravel()
+
+
+@pytest.mark.parametrize("redraw", ["substep", "step"])
+def test_forward_speed_with_default_noise_is_about_1_cm_per_s(redraw):
+    speeds, turns = _forward_spread(redraw)
     assert speeds.mean() == pytest.approx(0.01, rel=0.03)
     # robots differ and the legs are noisy: speeds spread, headings drift while moving
-    assert speeds.std() > 0.001
+    assert speeds.std() > 0.0008
     assert turns.std() > 0.05
     assert abs(turns.mean()) < 0.02  # no systematic drift to one side
+
+
+def test_leg_noise_redrawn_every_substep_averages_within_the_step():
+    """Ten independent draws per second (the fork's tick) turn a robot's heading less in one
+    second than one draw held for the whole second: by about sqrt(10) for the noise part."""
+    _, turns_sub = _forward_spread("substep")
+    _, turns_step = _forward_spread("step")
+    assert turns_sub.std() < 0.75 * turns_step.std()
 
 
 @pytest.mark.parametrize(("motion", "sign"), [(Motion.LEFT, +1), (Motion.RIGHT, -1)])
@@ -280,8 +292,9 @@ def test_distance_never_below_touching():
         reported.append(sim.nb_dist_mm[..., 0])
     reported = np.concatenate(reported).ravel()
     assert reported.min() >= sim.config.min_distance_mm == 33.0
-    # half of the noisy readings fall below 33 mm and are reported as 33 mm
-    assert np.mean(reported == 33.0) == pytest.approx(0.5, abs=0.03)
+    # about half of the noisy readings fall below 33 mm and are reported as 33 mm (the
+    # fraction varies with the seed's layout by +-0.05; seeds 9-13 give 0.425-0.525)
+    assert np.mean(reported == 33.0) == pytest.approx(0.5, abs=0.1)
 
 
 @pytest.mark.parametrize(("p_success", "dt_s"), [(0.5, 1.0), (0.8, 1.0), (0.5, 0.5),
