@@ -1,0 +1,173 @@
+"""Sensitivity of the two headline results to the model choices no source pins down.
+
+The paper's Fig. 3c (dispersion only, N = 40: the giant component at the end of 300 s) and
+its Fig. 5 end state (the full scenario on the radial field: trueness and precision errors of
+the positions, the swarm's mean radius, robots outside the giant component) under each
+choice, one at a time from the default and in the combinations that matter:
+
+=================== ===================================== ==============================
+choice              values                                source of each value
+=================== ===================================== ==============================
+distance rule       nearest / last                        paper / firmware
+radio               independent / crowded                 kilolib carrier sense / ARGoS
+range ``r_comm_m``  0.10 / 0.11 / 0.12 m                  paper, ARGoS / Kilobot spread
+estimate weights    paper (Eq. 1) / firmware              paper / firmware
+leg-noise redraw    step / substep                        this project / authors' fork
+=================== ===================================== ==============================
+
+``run_sensitivity`` returns one row per condition (means and standard deviations over the
+runs); :func:`write_sensitivity` writes ``sensitivity.csv``, ``sensitivity.json`` and a
+two-panel ``sensitivity.png`` atomically. ``kilo-env figures --figures sensitivity`` runs it.
+Episode ``k`` of condition ``c`` is seeded with
+``episode_seed(seed, 8_000_000 + c * 1_000 + k)``: rows depend only on their own label.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from kilo_env.atomic import atomic_path, atomic_write
+
+__all__ = ["CONDITIONS", "Condition", "run_sensitivity", "write_sensitivity"]
+
+PAPER_GIANT_FIG3C = 35.0
+"""The paper's Fig. 3c: about 35 of 40 robots in the giant component after dispersion (read
+off the figure: "a few" pairs drift off)."""
+PAPER_RADIUS_FIG5_M = 0.25
+"""The paper's Fig. 5a: the swarm gathers at a radius of about 25 cm."""
+
+
+@dataclass(frozen=True)
+class Condition:
+    """One model configuration: env keywords and paper-controller keywords."""
+
+    name: str
+    env: dict[str, Any] = field(default_factory=dict)
+    paper: dict[str, Any] = field(default_factory=dict)
+
+
+CONDITIONS: tuple[Condition, ...] = (
+    Condition("default (nearest, independent, 10 cm, paper weights, step noise)"),
+    Condition("last-message rule", paper={"distance_rule": "last"}),
+    Condition("crowded radio", env={"radio": "crowded"}),
+    Condition("range 11 cm", env={"r_comm_m": 0.11}),
+    Condition("range 12 cm", env={"r_comm_m": 0.12}),
+    Condition("firmware weights", paper={"weights": "firmware"}),
+    Condition("substep leg noise", env={"motion_noise_redraw": "substep"}),
+    Condition("last + firmware weights", paper={"distance_rule": "last", "weights": "firmware"}),
+    Condition("last + crowded", env={"radio": "crowded"}, paper={"distance_rule": "last"}),
+    Condition("last + substep noise", env={"motion_noise_redraw": "substep"},
+              paper={"distance_rule": "last"}),
+    Condition("last + 12 cm", env={"r_comm_m": 0.12}, paper={"distance_rule": "last"}),
+    Condition("last + firmware weights + substep noise",
+              env={"motion_noise_redraw": "substep"},
+              paper={"distance_rule": "last", "weights": "firmware"}),
+)
+"""The conditions of the study (the first is the default configuration)."""
+
+COLUMNS = ("fig3c_giant", "fig5_spatial_trueness", "fig5_spatial_precision", "fig5_radius_m",
+           "fig5_lost", "fig5_z_col")
+
+
+def _episode(job: tuple[Condition, int, int, int]) -> list[float]:
+    """``[fig3c giant, fig5 E_T, E_P, radius, lost, z_col]`` of one seeded pair of episodes."""
+    import kilo_env
+    from kilo_env.baselines import make_policy, run_episode
+
+    cond, seed, disperse_s, full_s = job
+    env = kilo_env.parallel_env(n_robots=40, field="radial", max_cycles=disperse_s, **cond.env)
+    m3 = run_episode(env, make_policy("paper", env=env, dispersion_only=True, **cond.paper),
+                     seed=seed)
+    env = kilo_env.parallel_env(n_robots=40, field="radial", max_cycles=full_s, **cond.env)
+    m5 = run_episode(env, make_policy("paper", env=env, **cond.paper), seed=seed)
+    radius = float(np.hypot(*env.positions.T).mean())
+    return [float(m3["giant_component"]), float(m5["spatial_trueness_error_norm"]),
+            float(m5["spatial_precision_error_norm"]), radius, float(m5["robots_lost"]),
+            float(m5["z_col"])]
+
+
+def run_sensitivity(runs: int = 5, seed: int = 0, workers: int = 2, disperse_s: int = 300,
+                    full_s: int = 1000, conditions: Sequence[Condition] = CONDITIONS,
+                    progress: bool = True) -> list[dict[str, Any]]:
+    """One row per condition: ``name``, ``env``, ``paper``, ``runs`` and ``<column>_mean`` /
+    ``<column>_std`` for every :data:`COLUMNS` entry (at ``dt_s = 1``: steps = seconds)."""
+    from kilo_env.baselines import episode_seed
+
+    for name, value, low in (("runs", runs, 1), ("workers", workers, 1),
+                             ("disperse_s", disperse_s, 1), ("full_s", full_s, 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    jobs = [(c, episode_seed(seed, 8_000_000 + ci * 1_000 + k), disperse_s, full_s)
+            for ci, c in enumerate(conditions) for k in range(runs)]
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            results = list(_progress(pool.map(_episode, jobs), len(jobs), progress))
+    else:
+        results = list(_progress(map(_episode, jobs), len(jobs), progress))
+    rows = []
+    for ci, c in enumerate(conditions):
+        a = np.array(results[ci * runs:(ci + 1) * runs])
+        row: dict[str, Any] = {"name": c.name, "env": c.env, "paper": c.paper, "runs": runs}
+        for j, col in enumerate(COLUMNS):
+            row[f"{col}_mean"] = float(a[:, j].mean())
+            row[f"{col}_std"] = float(a[:, j].std(ddof=1)) if runs > 1 else 0.0
+        rows.append(row)
+    return rows
+
+
+def _progress(it, total: int, enabled: bool):
+    if not enabled:
+        return it
+    from tqdm import tqdm
+
+    return tqdm(it, total=total, desc="sensitivity", unit="episode pair")
+
+
+def write_sensitivity(rows: list[dict[str, Any]], out_dir: str | os.PathLike) -> list[Path]:
+    """``sensitivity.csv``, ``sensitivity.json`` and ``sensitivity.png`` in ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cols = ["name", "runs"] + [f"{c}_{s}" for c in COLUMNS for s in ("mean", "std")]
+    with atomic_write(out / "sensitivity.csv") as f:
+        f.write(",".join(cols) + "\n")
+        for r in rows:
+            f.write(",".join([f'"{r["name"]}"', str(r["runs"])]
+                             + [f"{r[c]:.6g}" for c in cols[2:]]) + "\n")
+    with atomic_write(out / "sensitivity.json") as f:
+        json.dump({"rows": rows, "paper": {"fig3c_giant": PAPER_GIANT_FIG3C,
+                                           "fig5_radius_m": PAPER_RADIUS_FIG5_M}}, f, indent=1)
+    paths = [out / "sensitivity.csv", out / "sensitivity.json"]
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:  # the plots extra is optional
+        return paths
+    names = [r["name"] for r in rows]
+    y = np.arange(len(rows))
+    fig, axes = plt.subplots(1, 2, figsize=(11, 0.45 * len(rows) + 1.5), sharey=True)
+    for ax, col, ref, label in ((axes[0], "fig3c_giant", PAPER_GIANT_FIG3C,
+                                 "Fig. 3c: giant component after 300 s (of 40)"),
+                                (axes[1], "fig5_radius_m", PAPER_RADIUS_FIG5_M,
+                                 "Fig. 5: mean radius at the end [m]")):
+        ax.barh(y, [r[f"{col}_mean"] for r in rows], xerr=[r[f"{col}_std"] for r in rows],
+                color="tab:blue", alpha=0.7)
+        ax.axvline(ref, color="k", ls="--", lw=1, label="paper")
+        ax.set_xlabel(label)
+        ax.legend(loc="lower right")
+    axes[0].set_yticks(y, names)
+    axes[0].invert_yaxis()
+    fig.tight_layout()
+    with atomic_path(out / "sensitivity.png") as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    return paths + [out / "sensitivity.png"]

@@ -1,0 +1,49 @@
+"""The sensitivity study (kilo_env.baselines.experiments.sensitivity): rows, files, seeding."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from kilo_env.baselines.experiments.sensitivity import (
+    COLUMNS,
+    CONDITIONS,
+    Condition,
+    run_sensitivity,
+    write_sensitivity,
+)
+
+
+def test_every_condition_is_a_valid_configuration():
+    import kilo_env
+    from kilo_env.baselines import make_policy
+
+    for c in CONDITIONS:  # builds env and controller: a typo in a keyword fails here
+        env = kilo_env.parallel_env(n_robots=4, max_cycles=2, **c.env)
+        make_policy("paper", env=env, **c.paper)
+    assert len({c.name for c in CONDITIONS}) == len(CONDITIONS)
+
+
+def test_rows_files_and_seeding(tmp_path):
+    conds = (CONDITIONS[0], Condition("crowded", env={"radio": "crowded"}))
+    rows = run_sensitivity(runs=2, disperse_s=30, full_s=40, conditions=conds, workers=1,
+                           progress=False)
+    assert [r["name"] for r in rows] == ["default (nearest, independent, 10 cm, paper weights, "
+                                         "step noise)", "crowded"]
+    assert all(f"{c}_mean" in r and f"{c}_std" in r for r in rows for c in COLUMNS)
+    assert rows[0] != rows[1]  # the radio changes the episodes
+    again = run_sensitivity(runs=2, disperse_s=30, full_s=40, conditions=conds[:1], workers=1,
+                            progress=False)
+    assert again[0] == rows[0]  # a row depends only on its own label and the seed
+    paths = write_sensitivity(rows, tmp_path)
+    assert {p.name for p in paths} == {"sensitivity.csv", "sensitivity.json", "sensitivity.png"}
+    data = json.loads((tmp_path / "sensitivity.json").read_text())
+    assert data["rows"][1]["env"] == {"radio": "crowded"}
+    assert (tmp_path / "sensitivity.csv").read_text().count("\n") == 3
+
+
+@pytest.mark.parametrize("bad", [{"runs": 0}, {"workers": 0}, {"full_s": 2.5}])
+def test_bad_arguments_are_named(bad):
+    with pytest.raises(ValueError, match=next(iter(bad))):
+        run_sensitivity(**bad, progress=False)
