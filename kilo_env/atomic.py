@@ -1,7 +1,9 @@
-"""Atomic file writes: results are never left half-written."""
+"""Atomic file writes: results are never left half-written; and checks that an output can be
+written at all, made before the work that produces it."""
 
 from __future__ import annotations
 
+import errno
 import os
 import tempfile
 from collections.abc import Iterator
@@ -9,30 +11,126 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+__all__ = ["atomic_path", "atomic_write", "check_writable_dir", "check_writable_file"]
+
+
+def _umask() -> int:
+    """The process's umask, read without changing it where the system allows (Linux)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    umask = os.umask(0o022)  # elsewhere: the classic read-by-setting, restored at once
+    os.umask(umask)
+    return umask
+
 
 @contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """A temporary path beside ``path`` to write to; renamed onto ``path`` only on success
-    (with the usual permissions for a new file), deleted on failure."""
+    """A temporary path beside ``path`` to write to; flushed to disk and renamed onto ``path``
+    only on success (with the usual permissions for a new file), deleted on failure or
+    interrupt. A reader sees the old file or the whole new one, never a part."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.",
+    _check_replaceable(path)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem[:100]}.",
                                 suffix=f".tmp{path.suffix}")
     os.close(fd)
     tmp = Path(name)
     try:
         yield tmp
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
+        os.chmod(tmp, 0o666 & ~_umask())
+        _fsync(tmp)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
 
 
+def _check_replaceable(path: Path) -> None:
+    """Only a regular file (or nothing) is ever replaced: never a folder, and never a device,
+    pipe or socket (``--out /dev/null`` run as root would otherwise replace the device)."""
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, "Is a folder, not a file", str(path))
+    if os.path.lexists(path) and not path.is_symlink() and not path.is_file():
+        raise OSError(errno.EINVAL, "Not a regular file (a device, pipe or socket)", str(path))
+
+
+def _fsync(path: Path) -> None:
+    """The file's data on disk before the rename, so that a crash cannot leave an empty file
+    under the final name."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # file systems without fsync
+        pass
+    finally:
+        os.close(fd)
+
+
 @contextmanager
 def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iterator[Any]:
-    """An open file on a temporary path beside ``path``, renamed into place on success."""
+    """An open file on a temporary path beside ``path``, renamed into place on success (text
+    modes default to UTF-8)."""
+    if "b" not in mode:
+        kwargs.setdefault("encoding", "utf-8")
     with atomic_path(path) as tmp, open(tmp, mode, **kwargs) as fh:
         yield fh
+
+
+def _nearest_existing(path: Path) -> Path:
+    for candidate in (path, *path.parents):
+        if os.path.lexists(candidate):
+            return candidate
+    return Path(".")
+
+
+def _probe_dir(folder: Path, what: str, path: Path) -> None:
+    """Create (and remove) a temporary folder in ``folder``: the only reliable test (root
+    ignores permission bits, read-only mounts ignore them too)."""
+    try:
+        probe = tempfile.mkdtemp(dir=folder, prefix=".kilo-env-write-check.")
+    except OSError as err:
+        raise ValueError(f"{what} {path}: cannot write in {folder} "
+                         f"({err.strerror or err})") from None
+    os.rmdir(probe)
+
+
+def check_writable_dir(path: str | os.PathLike, what: str = "--out") -> Path:
+    """Check that ``path`` is, or can be made, a folder this process can write files in,
+    without creating it; ValueError naming ``what`` and ``path`` otherwise. Returns ``path``.
+    Made before a command's work, so a bad output folder fails in a second, not after hours."""
+    return _check_dir(Path(path), what, Path(path))
+
+
+def _check_dir(path: Path, what: str, shown: Path) -> Path:
+    """:func:`check_writable_dir` of ``path``; errors name ``shown`` (the flag's value)."""
+    if str(path).strip() == "":
+        raise ValueError(f"{what} must not be empty")
+    existing = _nearest_existing(path)
+    if not existing.is_dir():
+        raise ValueError(f"{what} {shown} exists and is not a folder" if existing == shown
+                         else f"{what} {shown}: {existing} is a file, not a folder")
+    _probe_dir(existing, what, shown)
+    return path
+
+
+def check_writable_file(path: str | os.PathLike, what: str = "--out") -> Path:
+    """Check that the file ``path`` can be written (created or replaced) by this process,
+    without creating it; ValueError naming ``what`` and ``path`` otherwise. Returns ``path``."""
+    path = Path(path)
+    if str(path).strip() == "" or path.name in ("", ".", ".."):
+        raise ValueError(f"{what} must name a file, got {str(path)!r}")
+    if path.is_dir():
+        raise ValueError(f"{what} {path} is a folder, not a file")
+    if os.path.lexists(path) and not path.is_symlink() and not path.is_file():
+        raise ValueError(f"{what} {path} is not a regular file (a device, pipe or socket is "
+                         "never replaced)")
+    _check_dir(path.parent, what, path)
+    return path

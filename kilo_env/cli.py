@@ -1,20 +1,86 @@
-"""The ``kilo-env`` command line (also ``python -m kilo_env``)."""
+"""The ``kilo-env`` command line (also ``python -m kilo_env``).
+
+Every command runs under :func:`run_command`: SIGINT (Ctrl-C) and SIGTERM stop it cleanly
+(worker processes terminated, exit 130 / 143), and the failures a user can cause or fix --
+bad values (ValueError), files and folders (OSError), a missing optional extra (ImportError
+of torch, stable_baselines3, ray, matplotlib, ...), memory -- end in one line on stderr and a
+non-zero exit code, never a traceback. Outputs (``--out``, ``--cache-dir``, ...) are checked
+to be writable before any work starts. Exit codes: 0 done, 1 failed (files, extras, memory),
+2 bad arguments, 130 interrupted (SIGINT), 143 terminated (SIGTERM).
+
+Flags share one vocabulary across commands: ``--max-cycles`` (control steps per episode; the
+env's ``max_cycles``), ``--robots``, ``--episodes``, ``--seed``, ``--out``, ``--no-progress``,
+``--workers``. Older spellings still work but are not shown (``--steps`` for
+``--max-cycles``).
+"""
 
 from __future__ import annotations
 
 import argparse
 import csv
+import math
+import os
+import signal
 import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from kilo_env.atomic import atomic_write
+from kilo_env.atomic import atomic_write, check_writable_dir, check_writable_file
 from kilo_env.baselines import POLICY_NAMES as POLICIES
+from kilo_env.baselines.experiments.sweep import path_arg, seed_arg
 from kilo_env.checks import positive_int
 from kilo_env.config import FIELD_CHOICES
+
+MAX_ROBOTS = 100_000
+"""Largest ``--robots``: measured about 4 KB of memory per robot (0.4 GB at 100 000, 3.7 GB at
+a million) and 10-20 us per robot and control step (numba, one core: ~1-2 s per step at
+100 000); ``--robots 100000000`` would need ~400 GB. The simulator's own bound on
+``n_robots`` (``kilo_env.config.SWARM_BOUNDS``) is the same."""
+MAX_EPISODES = 100_000
+"""Largest ``--episodes`` (per field with ``--suite``): every episode is a task held in
+memory until the sweep ends."""
+MAX_FRAMES = 2_000
+"""Most frames ``run`` / ``render`` keep in memory (0.7 MB each at 480 x 480)."""
+MAX_ROWS = 5_000_000
+"""Most metrics rows ``evaluate`` keeps in memory (episodes x steps / --record-every)."""
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE = 0, 1, 2
+
+OPTIONAL_EXTRAS = {
+    "torch": "training", "stable_baselines3": "training", "sb3_contrib": "training",
+    "tensorboard": "training", "supersuit": "training", "rich": "training",
+    "ray": "scale", "matplotlib": "plots", "imageio": "plots", "imageio_ffmpeg": "plots",
+    "pygame": "human", "mpe2": "bench", "vmas": "bench",
+}
+"""Top-level modules of the optional extras (pyproject ``[project.optional-dependencies]``):
+a command that needs a missing one says which extra to install."""
+
+
+def robots_arg(text: str) -> int:
+    """``--robots``: an integer in 1..:data:`MAX_ROBOTS`."""
+    n = positive_int(text)
+    if n > MAX_ROBOTS:
+        raise argparse.ArgumentTypeError(
+            f"at most {MAX_ROBOTS} robots (each needs about 4 KB of memory and 10-20 us per "
+            f"step), got {n}")
+    return n
+
+
+def episodes_arg(text: str) -> int:
+    """``--episodes``: an integer in 1..:data:`MAX_EPISODES`."""
+    n = positive_int(text)
+    if n > MAX_EPISODES:
+        raise argparse.ArgumentTypeError(f"at most {MAX_EPISODES} episodes, got {n}")
+    return n
+
+
+_ROBOTS_HELP = (f"swarm size N, at most {MAX_ROBOTS} (about 4 KB of memory and 10-20 us per "
+                "robot and step; default 40)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -22,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
         prog="kilo-env",
         description="Kilobot swarms estimating the mean of a light field (Raoufi et al., "
         "ICRA 2023) as a PettingZoo environment.",
+        epilog="Every command exits 0 when done, 1 when it failed (files, a missing extra, "
+        "memory), 2 for bad arguments, 130 on Ctrl-C and 143 on SIGTERM (worker processes "
+        "are stopped too); errors are one line on stderr.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser(
@@ -32,7 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
         "step as CSV, and print the final metrics.",
     )
     _add_episode_arguments(run)
-    run.add_argument("--out", type=Path, default=Path("out"), help="output folder (default out)")
+    run.add_argument("--out", type=path_arg, default=Path("out"), metavar="DIR",
+                     help="output folder (default out)")
 
     render = sub.add_parser(
         "render",
@@ -41,9 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
         "with ffmpeg (pip install imageio-ffmpeg), .png writes the last frame.",
     )
     _add_episode_arguments(render)
-    render.add_argument("--fps", type=positive_int, default=10,
+    render.add_argument("--fps", type=positive_int, default=10, metavar="N",
                         help="frames per second of the video (default 10)")
-    render.add_argument("--out", type=Path, default=Path("episode.gif"),
+    render.add_argument("--out", type=path_arg, default=Path("episode.gif"), metavar="FILE",
                         help="video file (default episode.gif)")
 
     ev = sub.add_parser(
@@ -59,18 +129,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ev.add_argument("--policy", default="paper", type=_policy_name,
                     help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
-    ev.add_argument("--t-sw", type=positive_int, default=80,
+    ev.add_argument("--t-sw", type=positive_int, default=80, metavar="N",
                     help="exploration samples of the individual control (default 80)")
     ev.add_argument("--field", default="radial", choices=FIELD_CHOICES, help="default radial")
-    ev.add_argument("--robots", type=positive_int, default=None,
-                    help="swarm size (default 40)")
-    ev.add_argument("--episodes", type=positive_int, default=None,
-                    help="default 8; with --suite: episodes per field (default: the suite's, 3)")
-    ev.add_argument("--max-cycles", type=positive_int, default=None,
-                    help="control steps (1 s each) per episode (default 1000; with --suite "
-                    "the suite's, 1000)")
-    ev.add_argument("--seed", type=int, default=0, help="run seed (default 0)")
-    ev.add_argument("--out", type=Path, default=Path("out/evaluate"),
+    ev.add_argument("--robots", type=robots_arg, default=None, metavar="N",
+                    help=_ROBOTS_HELP + "; with --suite: the suite's, 40")
+    ev.add_argument("--episodes", type=episodes_arg, default=None, metavar="N",
+                    help=f"default 8, at most {MAX_EPISODES}; with --suite: episodes per field "
+                    "(default: the suite's, 3)")
+    _add_max_cycles(ev, default=None, extra="; with --suite the suite's, 1000")
+    ev.add_argument("--record-every", type=positive_int, default=1, metavar="N",
+                    help="keep the metrics of every this many steps in timeseries.csv (and "
+                    "the last step; default 1)")
+    ev.add_argument("--seed", type=seed_arg, default=0, help="run seed (default 0)")
+    ev.add_argument("--out", type=path_arg, default=Path("out/evaluate"), metavar="DIR",
                     help="output folder (default out/evaluate)")
     ev.add_argument("--suite", action="append", default=None, metavar="NAME",
                     help="score POLICY on a named evaluation suite instead of --field: paper, "
@@ -79,6 +151,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "E_A / Var_ROI, robots in the giant component and in the ROI, per field "
                     "and mean) and writes DIR/suite_NAME.json and DIR/suite_NAME.png. "
                     "--robots keeps the suite's 40 unless given")
+    _add_no_progress(ev)
     from kilo_env.baselines.experiments.sweep import add_sweep_arguments
 
     add_sweep_arguments(ev)
@@ -109,22 +182,40 @@ def build_parser() -> argparse.ArgumentParser:
     add_rllib_arguments(train)
     add_compare_arguments(sub.add_parser(
         "compare", help="paper, controls, random and PPO on the same episodes, one table"))
+    from kilo_env.firmware.cli import add_export_parser
+
+    add_export_parser(sub)
     return parser
+
+
+def _add_max_cycles(p: argparse.ArgumentParser, default: int | None, extra: str = "") -> None:
+    """``--max-cycles N`` (the env's ``max_cycles``), with the old ``--steps`` as a hidden
+    alias."""
+    p.add_argument("--max-cycles", type=positive_int, default=default, metavar="N",
+                   help=f"control steps (1 s of robot time each) per episode (default 1000"
+                   f"{extra})")
+    p.add_argument("--steps", type=positive_int, dest="max_cycles", default=argparse.SUPPRESS,
+                   help=argparse.SUPPRESS)
+
+
+def _add_no_progress(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _add_episode_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--policy", default="paper", type=_policy_name,
                    help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
-    p.add_argument("--t-sw", type=positive_int, default=80,
+    p.add_argument("--t-sw", type=positive_int, default=80, metavar="N",
                    help="exploration samples of the individual control (default 80)")
-    p.add_argument("--robots", type=positive_int, default=40, help="swarm size N (default 40)")
+    p.add_argument("--robots", type=robots_arg, default=40, metavar="N", help=_ROBOTS_HELP)
     p.add_argument("--field", default="radial", choices=FIELD_CHOICES,
                    help="light field (default radial)")
-    p.add_argument("--steps", type=positive_int, default=1000,
-                   help="control steps of dt_s = 1 s robot time each (default 1000)")
-    p.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
-    p.add_argument("--frame-every", type=positive_int, default=10,
-                   help="record a frame every this many steps (default 10)")
+    _add_max_cycles(p, default=1000)
+    p.add_argument("--seed", type=seed_arg, default=0, help="episode seed (default 0)")
+    p.add_argument("--frame-every", type=positive_int, default=10, metavar="N",
+                   help=f"record a frame every this many steps (default 10; at most "
+                   f"{MAX_FRAMES} frames in all)")
+    _add_no_progress(p)
 
 
 def _policy_name(text: str) -> str:
@@ -135,16 +226,169 @@ def _policy_name(text: str) -> str:
         f"unknown policy {text!r}; choose one of {', '.join(POLICIES)}, ppo:PATH or rllib:PATH")
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+# ----------------------------------------------------------------------------- running a command
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived while a command ran (raised by :func:`handle_signals`; a
+    KeyboardInterrupt, so every ``except KeyboardInterrupt`` clean-up runs for both)."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+
+@contextmanager
+def handle_signals() -> Iterator[None]:
+    """While in the block, SIGINT and SIGTERM raise :class:`Interrupted` in the main thread
+    (once: repeats while the command cleans up are ignored); the old handlers come back
+    after. A signal ignored when the block starts (``nohup``, background jobs) stays ignored.
+    Outside the main thread nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    fired: list[int] = []
+
+    def handler(signum: int, frame) -> None:
+        if fired:
+            return
+        fired.append(signum)
+        raise Interrupted(signum)
+
+    old = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) is not signal.SIG_IGN:
+            old[sig] = signal.signal(sig, handler)
     try:
-        return _dispatch(args)
+        yield
+    finally:
+        for sig, previous in old.items():
+            signal.signal(sig, previous if previous is not None else signal.SIG_DFL)
+
+
+def _missing_extra(err: ImportError) -> tuple[str, str] | None:
+    """``(module, extra)`` if ``err`` is a missing optional dependency, else None (a bug)."""
+    name = (getattr(err, "name", None) or "").split(".")[0]
+    return (name, OPTIONAL_EXTRAS[name]) if name in OPTIONAL_EXTRAS else None
+
+
+def _end_progress_line() -> None:
+    """Close any progress bar still drawn and end its line, so that a message printed next
+    starts a line of its own."""
+    std = sys.modules.get("tqdm.std")
+    if std is None:
+        return
+    for bar in list(getattr(std.tqdm, "_instances", ())):
+        try:
+            bar.close()
+        except Exception:  # noqa: BLE001 - a broken bar must not hide the message
+            pass
+    try:
+        if not sys.stderr.isatty():
+            sys.stderr.write("\n")
+    except (AttributeError, ValueError, OSError):
+        pass
+
+
+def _say(command: str, text: str, err: BaseException | None = None) -> None:
+    notes = [str(n) for n in getattr(err, "__notes__", ()) or ()]
+    prefix = f"kilo-env {command}" if command else "kilo-env"
+    line = "; ".join([f"{prefix}: {text}".rstrip(), *notes])
+    _end_progress_line()
+    try:
+        print(line.replace("\n", " "), file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        pass
+
+
+def _os_error_text(err: OSError) -> str:
+    text = err.strerror or str(err) or type(err).__name__
+    names = [str(n) for n in (err.filename, err.filename2) if n is not None]
+    return f"{text}: {' -> '.join(names)}" if names else text
+
+
+def run_command(command: str, fn: Callable[[], int | None]) -> int:
+    """Run ``fn()`` as the command ``kilo-env COMMAND`` and return its exit code (``None``
+    counts as 0). While it runs, SIGINT and SIGTERM raise :class:`Interrupted`
+    (:func:`handle_signals`), so ``finally`` blocks run and worker pools are terminated.
+    What a user can cause ends in one line on stderr, ``kilo-env COMMAND: ...`` (plus the
+    exception's notes, ``err.add_note``), and an exit code, never in a traceback:
+
+    - ValueError (bad values, checked inputs): ``error: MESSAGE``, 2;
+    - OSError (files, folders, disk full): ``error: REASON: FILE``, 1;
+    - ImportError of an optional extra (:data:`OPTIONAL_EXTRAS`): ``error: needs MODULE
+      (pip install -e '.[EXTRA]')``, 1;
+    - MemoryError: ``error: out of memory``, 1;
+    - SIGINT / KeyboardInterrupt: ``interrupted``, 130; SIGTERM: ``terminated``, 143.
+
+    Any other exception is a bug and keeps its traceback. Shared by every sub-command
+    (:func:`main` runs each one under it)."""
+    return _run(lambda: command, fn)
+
+
+def _run(command_of: Callable[[], str], fn: Callable[[], int | None]) -> int:
+    """:func:`run_command` with the command's name known only once ``fn`` has parsed it."""
+    try:
+        with handle_signals():
+            code = fn()
+        return EXIT_OK if code is None else int(code)
+    except Interrupted as err:
+        _say(command_of(), "interrupted" if err.signum == signal.SIGINT else "terminated",
+             err)
+        return err.exit_code
+    except KeyboardInterrupt as err:
+        _say(command_of(), "interrupted", err)
+        return 128 + signal.SIGINT
+    except BrokenPipeError:  # the reader of stdout went away (| head): stop quietly
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError, AttributeError):
+            pass
+        return EXIT_FAILED
     except ValueError as err:
-        parser.exit(2, f"kilo-env {args.command}: error: {err}\n")
+        _say(command_of(), f"error: {err}", err)
+        return EXIT_USAGE
+    except ImportError as err:
+        missing = _missing_extra(err)
+        if missing is None:
+            raise
+        module, extra = missing
+        _say(command_of(), f"error: this needs {module}, which is not installed: "
+             f"pip install -e '.[{extra}]'", err)
+        return EXIT_FAILED
+    except OSError as err:
+        _say(command_of(), f"error: {_os_error_text(err)}", err)
+        return EXIT_FAILED
+    except MemoryError as err:
+        _say(command_of(), "error: out of memory (try fewer robots, episodes or workers)", err)
+        return EXIT_FAILED
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse ``argv`` and run the command: returns 0 when it succeeded, else raises
+    ``SystemExit`` with its exit code (as argparse does for bad arguments) after one line on
+    stderr (:func:`run_command`)."""
+    command: list[str] = []
+
+    def parse_and_run() -> int:
+        args = build_parser().parse_args(argv)
+        command.append(args.command)
+        return _dispatch(args)
+
+    # signals are handled from here on (the imports before main() are not covered)
+    code = _run(lambda: command[0] if command else "", parse_and_run)
+    if code != EXIT_OK:
+        raise SystemExit(code)
+    return EXIT_OK
 
 
 def _dispatch(args: argparse.Namespace) -> int:
+    check_arguments(args)
     if args.command == "run":
         return run_episode(args)
     if args.command == "render":
@@ -168,7 +412,96 @@ def _dispatch(args: argparse.Namespace) -> int:
 
         return (training_cli.run_train if args.command == "train"
                 else training_cli.run_compare)(args)
-    return 2  # pragma: no cover - argparse enforces a command
+    if args.command == "export":
+        from kilo_env.firmware.cli import run_export
+
+        return run_export(args)
+    return EXIT_USAGE  # pragma: no cover - argparse enforces a command
+
+
+def check_arguments(args: argparse.Namespace) -> None:
+    """What can be checked before any work: sizes the machine can hold, the outputs can be
+    written, a config file can be read. ValueError naming the flag otherwise."""
+    robots = getattr(args, "robots", None)
+    if robots is not None and robots > MAX_ROBOTS:  # train / compare take plain integers
+        raise ValueError(f"--robots: at most {MAX_ROBOTS} robots, got {robots}")
+    episodes = getattr(args, "episodes", None)
+    if episodes is not None and episodes > MAX_EPISODES:
+        raise ValueError(f"--episodes: at most {MAX_EPISODES} episodes, got {episodes}")
+    command = args.command
+    if command in ("run", "render"):
+        frames = 2 + args.max_cycles // args.frame_every
+        if frames > MAX_FRAMES:
+            raise ValueError(
+                f"--max-cycles {args.max_cycles} with --frame-every {args.frame_every} keeps "
+                f"{frames} frames in memory (about {frames * 0.7 / 1000:.1f} GB); at most "
+                f"{MAX_FRAMES}: use --frame-every "
+                f"{math.ceil(args.max_cycles / (MAX_FRAMES - 2))} or more")
+    if command == "run":
+        check_writable_dir(args.out, "--out")
+    elif command == "render":
+        if args.out.suffix.lower() not in (".gif", ".mp4", ".png"):
+            raise ValueError(f"--out must end in .gif, .mp4 or .png, got {args.out}")
+        check_writable_file(args.out, "--out")
+        if args.out.suffix.lower() == ".mp4":
+            try:
+                import imageio.v2  # noqa: F401
+                import imageio_ffmpeg  # noqa: F401
+            except ImportError:
+                raise ValueError("--out .mp4 needs imageio with ffmpeg: pip install -e "
+                                 "'.[plots]' (or write a .gif)") from None
+    elif command == "evaluate":
+        if not args.suite:
+            rows = (8 if args.episodes is None else args.episodes) * (
+                (1000 if args.max_cycles is None else args.max_cycles) // args.record_every + 2)
+            if rows > MAX_ROWS:
+                raise ValueError(f"--episodes x --max-cycles / --record-every keeps {rows} "
+                                 f"metrics rows in memory; at most {MAX_ROWS}: raise "
+                                 "--record-every")
+        check_writable_dir(args.out, "--out")
+        if args.cache_dir is not None:
+            check_writable_dir(args.cache_dir, "--cache-dir")
+    elif command in ("train", "compare") and getattr(args, "out", None) is not None:
+        check_writable_dir(args.out, "--out")
+        if command == "train" and getattr(args, "config", None) is not None and not getattr(
+                args, "resume", False):
+            check_config_file(args.config)
+    elif command == "export":
+        check_writable_dir(args.out, "--out")
+    elif command == "bench":
+        for flag in ("json", "plot"):
+            if getattr(args, flag, None):
+                check_writable_file(Path(getattr(args, flag)), f"--{flag}")
+
+
+def check_config_file(path: Path) -> None:
+    """``--config FILE`` of ``train`` can be read and parsed, and its keys are a training
+    config's; ValueError naming the file and what is wrong otherwise."""
+    import json
+    import tomllib
+
+    from kilo_env.training.config import TrainConfig
+
+    path = Path(path)
+    kind = "TOML" if path.suffix == ".toml" else "JSON"
+    if not path.is_file():
+        raise ValueError(f"--config {path}: " + (
+            "is a folder, not a file" if path.is_dir() else "no such file"))
+    try:
+        TrainConfig.load(path)
+    except OSError as err:
+        raise ValueError(f"--config {path}: cannot read it ({err.strerror or err})") from None
+    except UnicodeDecodeError as err:
+        raise ValueError(f"--config {path}: not a text file ({err.reason})") from None
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as err:
+        raise ValueError(f"--config {path}: not valid {kind} ({err})") from None
+    except RecursionError:
+        raise ValueError(f"--config {path}: nested too deeply") from None
+    except (ValueError, TypeError, KeyError, AttributeError) as err:
+        text = str(err)
+        for named in (f"{path}: ", f"{path} "):  # the file is named once
+            text = text.removeprefix(named)
+        raise ValueError(f"--config {path}: {text}") from None
 
 
 def play_episode(args: argparse.Namespace):
@@ -176,22 +509,21 @@ def play_episode(args: argparse.Namespace):
     import kilo_env
     from kilo_env.baselines import act_dict
 
-    env = kilo_env.parallel_env(n_robots=args.robots, field=args.field, max_cycles=args.steps,
-                                render_mode="rgb_array")
+    env = kilo_env.parallel_env(n_robots=args.robots, field=args.field,
+                                max_cycles=args.max_cycles, render_mode="rgb_array")
     obs, _ = env.reset(seed=args.seed)
     policy = _make_policy(args, env)
     policy.reset(args.seed, len(env.possible_agents))
     rows = [env.metrics()]
     frames = [env.render()]
     t0 = time.perf_counter()
-    progress = _progress(args.steps, "episode")
-    while env.agents:
-        obs, *_ = env.step(act_dict(policy, obs, env.agents))
-        rows.append(env.metrics())
-        if len(rows) % args.frame_every == 1 or not env.agents:
-            frames.append(env.render())
-        progress.update(1)
-    progress.close()
+    with _progress(args.max_cycles, "episode", getattr(args, "no_progress", False)) as bar:
+        while env.agents:
+            obs, *_ = env.step(act_dict(policy, obs, env.agents))
+            rows.append(env.metrics())
+            if (len(rows) - 1) % args.frame_every == 0 or not env.agents:
+                frames.append(env.render())
+            bar.update(1)
     return env, frames, rows, time.perf_counter() - t0
 
 
@@ -203,7 +535,7 @@ def run_episode(args: argparse.Namespace) -> int:
     gif = save_animation(frames, out / "episode.gif", fps=env.metadata["render_fps"])
     csv_path = _write_csv(rows, out / "metrics.csv")
     picture = _write_summary_picture(frames[-1], rows, out / "final.png")
-    print(f"{args.steps} steps of {args.robots} robots on the {args.field} field "
+    print(f"{args.max_cycles} steps of {args.robots} robots on the {args.field} field "
           f"({args.policy} policy) in {wall:.1f} s wall time")
     print(format_metrics(rows[-1]))
     print(f"wrote {gif}, {csv_path}, {picture}")
@@ -217,9 +549,19 @@ def render_episode(args: argparse.Namespace) -> int:
         raise ValueError(f"--out must end in .gif, .mp4 or .png, got {args.out}")
     _, frames, _, wall = play_episode(args)
     path = save_animation(frames, args.out, fps=args.fps)
-    print(f"{len(frames)} frames of {args.steps} steps ({args.policy} policy, {wall:.1f} s) "
-          f"-> {path}")
+    print(f"{len(frames)} frames of {args.max_cycles} steps ({args.policy} policy, "
+          f"{wall:.1f} s) -> {path}")
     return 0
+
+
+def _resume_note(err: BaseException, cache_dir: Path | None) -> None:
+    """Tell an interrupted user where the finished episodes are (run again to continue)."""
+    from kilo_env.baselines.experiments.sweep import is_cache_file
+
+    if cache_dir is not None and cache_dir.is_dir() and any(
+            is_cache_file(p) for p in cache_dir.iterdir()):
+        err.add_note(f"the finished episodes are kept in {cache_dir}: run the same command "
+                     "again to continue")
 
 
 def evaluate_policy(args: argparse.Namespace) -> int:
@@ -236,8 +578,14 @@ def evaluate_policy(args: argparse.Namespace) -> int:
     from kilo_env.baselines.experiments.sweep import sweep_options
 
     sweep = sweep_options(args, args.out)
-    result = evaluate(args.policy, name, env_kwargs, episodes=args.episodes, seed=args.seed,
-                      policy_kwargs=_policy_kwargs(args), **sweep.kwargs())
+    try:
+        result = evaluate(args.policy, name, env_kwargs, episodes=args.episodes,
+                          seed=args.seed, record_every=args.record_every,
+                          progress=not args.no_progress, policy_kwargs=_policy_kwargs(args),
+                          **sweep.kwargs())
+    except KeyboardInterrupt as err:
+        _resume_note(err, sweep.cache_dir)
+        raise
     summary_path, csv_path = write_results(result, args.out)
     sweep.cleanup()
     final = result.summary()["final"]
@@ -259,15 +607,20 @@ def evaluate_suites(args: argparse.Namespace) -> int:
     name = f"individual(t_sw={args.t_sw})" if args.policy == "individual" else args.policy
     sweep = sweep_options(args, args.out)
     t0 = time.perf_counter()
-    results = S.run_suites([S.PolicySpec(name, args.policy, _policy_kwargs(args))], chosen,
-                           seed=args.seed, **sweep.kwargs())
-    sweep.cleanup()
+    try:
+        results = S.run_suites([S.PolicySpec(name, args.policy, _policy_kwargs(args))],
+                               chosen, seed=args.seed, progress=not args.no_progress,
+                               **sweep.kwargs())
+    except KeyboardInterrupt as err:
+        _resume_note(err, sweep.cache_dir)
+        raise
     print(f"{name} on suite(s) {', '.join(names)} in {time.perf_counter() - t0:.1f} s")
     for s in chosen:
         print()
         print(S.format_suite_tables(results[s.name]))
         json_path, png_path = S.write_suite_outputs(results[s.name], args.out)
         print(f"wrote {json_path}" + (f", {png_path}" if png_path else ""))
+    sweep.cleanup()
     return 0
 
 
@@ -347,10 +700,10 @@ def _write_summary_picture(frame: np.ndarray, rows: list[dict[str, float]], path
     return path
 
 
-def _progress(total: int, desc: str):
+def _progress(total: int, desc: str, disable: bool = False):
     from tqdm import tqdm
 
-    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr)
+    return tqdm(total=total, desc=desc, unit="step", file=sys.stderr, disable=disable)
 
 
 if __name__ == "__main__":  # pragma: no cover

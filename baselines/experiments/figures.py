@@ -28,9 +28,15 @@ from typing import Any
 
 import numpy as np
 
-from kilo_env.atomic import atomic_write
+from kilo_env.atomic import atomic_write, check_writable_dir
 from kilo_env.baselines.experiments import studies as ex
-from kilo_env.baselines.experiments.sweep import add_sweep_arguments, default_workers, sweep_options
+from kilo_env.baselines.experiments.sweep import (
+    add_sweep_arguments,
+    default_workers,
+    path_arg,
+    seed_arg,
+    sweep_options,
+)
 from kilo_env.checks import is_int
 from kilo_env.fields import ROI_HALF_WIDTH_M, make_field
 
@@ -124,11 +130,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       "paper's counts")
     size.add_argument("--smoke", action="store_true",
                       help="a tiny run (seconds) that only checks the pipeline")
-    parser.add_argument("--out", type=Path, default=Path("out/figures"),
+    parser.add_argument("--out", type=path_arg, default=Path("out/figures"),
                         help="output folder (default out/figures)")
     parser.add_argument("--figures", type=_figures_arg, default=FIGURES,
                         help="comma-separated figures to make, e.g. 3,5 (default 3,4,5,6,7)")
-    parser.add_argument("--seed", type=int, default=0,
+    parser.add_argument("--seed", type=seed_arg, default=0,
                         help="run seed; episode k of every condition is seeded from it "
                         "(default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -159,22 +165,26 @@ def _check_args(args: argparse.Namespace) -> tuple[FigureConfig, tuple[int, ...]
     if out.exists() and not out.is_dir():
         raise ValueError(f"--out {out} exists and is not a folder")
     seed = getattr(args, "seed", 0)
-    if not is_int(seed):
-        raise ValueError(f"--seed must be an integer, got {seed!r}")
+    if not is_int(seed) or seed < 0:
+        raise ValueError(f"--seed must be an integer >= 0, got {seed!r}")
     return config, figures, out, int(seed)
 
 
 def run(args: argparse.Namespace) -> int:
     """Make the selected figures (``args`` from a parser set up by :func:`add_arguments`).
-    Returns 0 (130 if interrupted while simulating); raises ValueError for bad arguments.
+    Returns 0 (130 if interrupted while simulating, 143 on SIGTERM under ``kilo-env``); raises
+    ValueError for bad arguments and unwritable outputs (checked before any work).
 
     Every episode (and every chunk of Fig. 4's Monte Carlo runs) of the selected figures is
     simulated first, on ``--workers`` (local processes, or Ray with ``--backend ray``); each
     finished one is kept in ``OUT/.episodes`` until the figures are written, so a run that
     was interrupted continues where it stopped. The data do not depend on the workers."""
     config, figures, out, seed = _check_args(args)
-    sweep = sweep_options(args, out)
     _require_matplotlib()
+    check_writable_dir(out, "--out")  # before any work (and before --fresh deletes anything)
+    if getattr(args, "cache_dir", None) is not None:
+        check_writable_dir(args.cache_dir, "--cache-dir")
+    sweep = sweep_options(args, out)
     out.mkdir(parents=True, exist_ok=True)
     from tqdm import tqdm
 
@@ -191,12 +201,14 @@ def run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     try:
         runner.run(tasks)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:  # Ctrl-C, or SIGTERM raised by kilo_env.cli
         bar.close()
         where = (f"; the finished ones are kept in {sweep.cache_dir}, run the same command "
                  "again to continue" if sweep.cache_dir is not None else "")
+        if not sys.stderr.isatty():
+            sys.stderr.write("\n")  # the bar's last line may lack its newline
         print(f"kilo-env figures: interrupted{where}", file=sys.stderr)
-        return 130
+        return int(getattr(err, "exit_code", 130))
     summary["wall_time_s"]["simulate"] = round(time.perf_counter() - t_start, 2)
     makers = {3: _figure3, 4: _figure4, 5: _figure5, 6: _figure6, 7: _figure7}
     for number in figures:

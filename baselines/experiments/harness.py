@@ -112,19 +112,19 @@ def evaluate(
     policy = make_policy(env)
     result = Evaluation(policy_name, _jsonable(env_kwargs), episodes, seed)
     total = episodes * env.config.max_cycles
-    bar = _progress(total, f"{policy_name}", progress)
-    for k in range(episodes):
-        rows: list[dict[str, float]] = []
+    with _progress(total, f"{policy_name}", progress) as bar:  # closed on errors too
+        for k in range(episodes):
+            rows: list[dict[str, float]] = []
 
-        def record(env_: Any, t: int, rows: list = rows, k: int = k) -> None:
-            if t % record_every == 0 or not env_.agents:
-                rows.append({"episode": k, **env_.metrics()})
-            if t:
-                bar.update(1)
+            def record(env_: Any, t: int, rows: list = rows, k: int = k) -> None:
+                if t % record_every == 0 or not env_.agents:
+                    rows.append({"episode": k, **env_.metrics()})
+                if t:
+                    bar.update(1)
 
-        result.finals.append(run_episode(env, policy, seed=episode_seed(seed, k), on_step=record))
-        result.timeseries.extend(rows)
-    bar.close()
+            result.finals.append(run_episode(env, policy, seed=episode_seed(seed, k),
+                                             on_step=record))
+            result.timeseries.extend(rows)
     env.close()
     return result
 
@@ -150,10 +150,9 @@ def _evaluate_spec(policy: str, name: str, env_kwargs: dict[str, Any], episodes:
     fingerprint = policy_fingerprint(policy)
     tasks = [EpisodeTask(policy, env_kwargs, int(seed), k, policy_kwargs, record_every,
                          fingerprint) for k in range(episodes)]
-    bar = _progress(episodes, name, progress, unit="episode")
-    outcomes = run_tasks(tasks, workers=workers, backend=backend, address=address,
-                         cache_dir=cache_dir, on_done=lambda task, out: bar.update(1))
-    bar.close()
+    with _progress(episodes, name, progress, unit="episode") as bar:  # closed on errors too
+        outcomes = run_tasks(tasks, workers=workers, backend=backend, address=address,
+                             cache_dir=cache_dir, on_done=lambda task, out: bar.update(1))
     result = Evaluation(name, _jsonable(env_kwargs), episodes, seed)
     for task, outcome in zip(tasks, outcomes, strict=True):
         result.finals.append(outcome.final)
@@ -162,7 +161,8 @@ def _evaluate_spec(policy: str, name: str, env_kwargs: dict[str, Any], episodes:
 
 
 def write_results(result: Evaluation, out_dir: str | os.PathLike) -> tuple[Path, Path]:
-    """``out_dir/summary.json`` and ``out_dir/timeseries.csv``, each written atomically."""
+    """``out_dir/summary.json`` and ``out_dir/timeseries.csv``, each written atomically
+    (:func:`kilo_env.atomic.atomic_write`: a reader never sees half a file)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     summary_path, csv_path = out / "summary.json", out / "timeseries.csv"

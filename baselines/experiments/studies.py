@@ -32,6 +32,7 @@ from kilo_env.baselines.experiments.sweep import (
     RADIAL_BINS,
     EpisodeResult,
     EpisodeTask,
+    register_cache_type,
     run_task,
     run_tasks,
 )
@@ -47,6 +48,7 @@ from kilo_env.metrics import (
 )
 
 __all__ = [
+    "CHUNK_RESULT_KEYS",
     "CONSENSUS_DELTA",
     "ConsensusChunk",
     "EpisodeResult",
@@ -349,6 +351,13 @@ def _second_eigenvalues(adj: np.ndarray) -> np.ndarray:
     return np.sort(np.abs(eig), axis=1)[:, -2]
 
 
+CHUNK_RESULT_KEYS = ("ep", "t_ss", "t_ss_final", "mean_degree", "lambda2", "connected",
+                     "n_contacts_moved")
+"""The arrays :func:`consensus_on_static_graphs` returns (``ep`` ``(T + 1, B)``, the others
+``(B,)``)."""
+
+
+@register_cache_type
 @dataclass(frozen=True)
 class ConsensusChunk:
     """Fig. 4: Monte Carlo runs ``lo..hi-1`` of swarm size ``n_robots`` at one range, as
@@ -368,6 +377,17 @@ class ConsensusChunk:
         return np.stack([
             sample_square(np.random.default_rng(episode_seed(self.seed, _index(4, n, k))), n)
             for k in range(self.lo, self.hi)])
+
+    def valid_result(self, result: Any) -> bool:
+        """Whether ``result`` (read from a cache file) has the shape of this chunk's
+        :meth:`run` output."""
+        runs = self.hi - self.lo
+        if not (isinstance(result, dict) and set(result) == set(CHUNK_RESULT_KEYS)
+                and all(isinstance(v, np.ndarray) for v in result.values())):
+            return False
+        ep = result["ep"]
+        return (ep.ndim == 2 and ep.shape[1] == runs and 1 <= ep.shape[0] <= self.max_steps + 1
+                and all(result[k].shape == (runs,) for k in CHUNK_RESULT_KEYS if k != "ep"))
 
     def run(self) -> dict[str, np.ndarray]:
         side = 2.0 * ROI_HALF_WIDTH_M

@@ -351,11 +351,10 @@ def run_suites(policies: Sequence[str | PolicySpec], suites: Sequence[str | Suit
                     where.append((s.name, p.label, f.name))
     from tqdm import tqdm
 
-    bar = tqdm(total=len(tasks), desc="suite episodes", unit="episode", disable=not progress,
-               leave=False)
-    outcomes = run_tasks(tasks, workers=workers, backend=backend, address=address,
-                         cache_dir=cache_dir, on_done=lambda task, out: bar.update(1))
-    bar.close()
+    with tqdm(total=len(tasks), desc="suite episodes", unit="episode", disable=not progress,
+              leave=False) as bar:  # closed on errors too
+        outcomes = run_tasks(tasks, workers=workers, backend=backend, address=address,
+                             cache_dir=cache_dir, on_done=lambda task, out: bar.update(1))
     out: dict[str, dict[str, SuiteResult]] = {}
     for s in chosen:
         out[s.name] = {}

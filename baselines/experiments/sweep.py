@@ -12,7 +12,18 @@ Resume: with ``cache_dir`` every finished task is written there atomically as on
 (named by a hash of the task and of the function that runs it), and a sweep restarted after
 an interruption only runs the tasks that are missing. JSON keeps floats exactly (``repr``
 round-trips), and numpy arrays, numpy scalars, tuples and dataclasses are tagged with their
-types, so a result read back from the cache equals the one computed.
+types, so a result read back from the cache equals the one computed. Reading a cache file
+never imports or runs anything named in it: :func:`decode` builds only the dataclasses
+registered with :func:`register_cache_type` (this module's results and tasks, Fig. 4's
+chunks), and a file that does not decode to a plausible result of its task (unknown type,
+bad JSON, wrong fields, truncated) is a cache miss -- the task runs again, with a warning.
+Cache files are named ``episode-NNNNN-HASH.json`` / ``KIND-HASH.json``;
+:func:`clear_cache` (``--fresh``, the clean-up after a run) removes only files so named.
+
+Interrupts: when the caller is interrupted (Ctrl-C, or SIGTERM turned into an exception by
+the command line), the worker processes are terminated at once rather than left to finish
+their episodes; workers ignore SIGINT themselves, so a Ctrl-C in a terminal (sent to the
+whole process group) stops the sweep in the caller only, without worker tracebacks.
 
 Command lines add the options with :func:`add_sweep_arguments` and read them back with
 :func:`sweep_options` (see docs/SCALING.md).
@@ -23,12 +34,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
-import importlib
 import json
 import math
 import os
-from collections.abc import Callable, Sequence
+import re
+import signal
+import threading
+import warnings
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
@@ -50,9 +65,14 @@ __all__ = [
     "decode",
     "default_workers",
     "encode",
+    "is_cache_file",
+    "max_local_workers",
     "policy_fingerprint",
+    "register_cache_type",
     "run_task",
+    "path_arg",
     "run_tasks",
+    "seed_arg",
     "sweep_options",
 ]
 
@@ -66,6 +86,28 @@ RADIAL_BINS = np.linspace(0.0, 0.7, 29)
 2.5 cm wide; the paper's Fig. 5a)."""
 
 
+_CACHE_TYPES: dict[str, type] = {}
+"""The dataclasses :func:`decode` may build, by their tag ``"module:qualname"`` (the allow-list;
+nothing else named in a cache file is ever imported or constructed)."""
+
+
+def _type_tag(cls: type) -> str:
+    return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def register_cache_type(cls: type) -> type:
+    """Allow :func:`decode` to build the dataclass ``cls`` (a class decorator; returns ``cls``).
+
+    Only this project's own result and task types are registered (:class:`EpisodeResult`,
+    :class:`EpisodeTask`, ``studies.ConsensusChunk``); a cache file naming any other type is
+    a cache miss."""
+    if not (isinstance(cls, type) and dataclasses.is_dataclass(cls)):
+        raise TypeError(f"only dataclasses can be cached, got {cls!r}")
+    _CACHE_TYPES[_type_tag(cls)] = cls
+    return cls
+
+
+@register_cache_type
 @dataclass(frozen=True)
 class EpisodeTask:
     """One seeded episode of a named policy on an env configuration (all JSON-able): the one
@@ -100,7 +142,23 @@ class EpisodeTask:
         """A stable name for the task's cached result."""
         return _task_key(self, run_task)
 
+    def valid_result(self, result: Any) -> bool:
+        """Whether ``result`` (read from a cache file) has the shape of this task's
+        :class:`EpisodeResult`."""
+        return (isinstance(result, EpisodeResult) and _is_metrics(result.final)
+                and isinstance(result.rows, list) and all(map(_is_metrics, result.rows))
+                and all(a is None or isinstance(a, np.ndarray)
+                        for a in (result.positions, result.estimates))
+                and isinstance(result.radial, list)
+                and all(isinstance(a, np.ndarray) for a in result.radial))
 
+
+def _is_metrics(value: Any) -> bool:
+    return isinstance(value, dict) and all(
+        isinstance(k, str) and isinstance(v, int | float | np.number) for k, v in value.items())
+
+
+@register_cache_type
 @dataclass
 class EpisodeResult:
     """What one episode recorded."""
@@ -194,6 +252,12 @@ def default_workers() -> int:
     return max(1, os.cpu_count() or 1)
 
 
+def max_local_workers() -> int:
+    """Most local worker processes a command line may ask for: 8 per core (more only
+    thrash; every process holds its own simulator and interpreter)."""
+    return 8 * default_workers()
+
+
 # ----------------------------------------------------------------------------- running
 
 
@@ -273,17 +337,67 @@ def _call(fn: Callable[[Any], Any], task: Any, sim_backend: str) -> Any:
         return fn(task)
 
 
+def _worker_init() -> None:
+    """In every worker process: a Ctrl-C (SIGINT to the terminal's whole process group) is
+    for the caller, which stops the pool; SIGTERM keeps its default (end the process)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+@contextmanager
+def _new_processes_ignore_sigint() -> Iterator[None]:
+    """Processes started in the block ignore SIGINT from their first instruction (an ignored
+    signal stays ignored across exec; a blocked one does not, subprocesses reset the mask),
+    so a Ctrl-C cannot reach a worker before :func:`_worker_init`. This process holds a
+    SIGINT that arrives meanwhile back (blocked, so Linux keeps it pending) and gets it
+    after the block. Only in the main thread (elsewhere nothing changes)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    can_block = hasattr(signal, "pthread_sigmask")
+    if can_block:
+        old_mask = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_DFL if old is None else old)
+        if can_block:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old_mask)
+
+
+def _stop_pool(pool: ProcessPoolExecutor, grace_s: float = 3.0) -> None:
+    """Interrupted: terminate the workers now (SIGTERM, then SIGKILL after ``grace_s``)
+    instead of waiting for their episodes to finish."""
+    procs = list((getattr(pool, "_processes", None) or {}).values())
+    for proc in procs:
+        if proc.is_alive():
+            proc.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in procs:
+        proc.join(grace_s)
+        if proc.is_alive():
+            proc.kill()
+            proc.join(1.0)
+
+
 def _run_processes(fn, tasks, todo, n_workers, finish) -> None:
     backend = _sim_backend()
-    pool = ProcessPoolExecutor(max_workers=n_workers, mp_context=get_context("spawn"))
+    pool = None
     try:
-        pending = {pool.submit(_call, fn, tasks[k], backend): k for k in todo}
+        with _new_processes_ignore_sigint():  # the workers start during the submits
+            pool = ProcessPoolExecutor(max_workers=n_workers, mp_context=get_context("spawn"),
+                                       initializer=_worker_init)
+            pending = {pool.submit(_call, fn, tasks[k], backend): k for k in todo}
         while pending:
             done, _ = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
                 finish(pending.pop(fut), fut.result())
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    except BaseException:  # interrupted, or a task failed: do not wait for the others
+        if pool is not None:
+            _stop_pool(pool)
+        raise
+    pool.shutdown(wait=True)
 
 
 def _run_ray(fn, tasks, todo, workers, address, finish) -> None:
@@ -332,6 +446,20 @@ def _task_name(task: Any) -> str:
     return f"episode-{index:05d}" if isinstance(index, int) else kind
 
 
+_CACHE_STEM = r"(?:episode-\d{5,}-[0-9a-z]+|[a-z][a-z0-9_]*-[0-9a-f]{24})"
+_CACHE_FILE = re.compile(rf"{_CACHE_STEM}\.json")
+_CACHE_TEMP = re.compile(rf"\.{_CACHE_STEM}\..+\.tmp\.json")
+"""Names of cache files (``episode-00012-<hash>.json``, ``consensuschunk-<hash>.json``) and of
+the temporary files :func:`kilo_env.atomic.atomic_write` leaves if killed mid-write."""
+
+
+def is_cache_file(path: str | os.PathLike) -> bool:
+    """Whether ``path``'s name is one this module gives cached results (or their temporary
+    files); :func:`clear_cache` removes only these."""
+    name = Path(path).name
+    return bool(_CACHE_FILE.fullmatch(name) or _CACHE_TEMP.fullmatch(name))
+
+
 class _Cache:
     """Finished tasks as JSON files under ``root`` (no-op without a root)."""
 
@@ -343,16 +471,31 @@ class _Cache:
         return self.root / f"{_task_name(task)}-{_task_key(task, self.fn)}.json"
 
     def load(self, task: Any) -> Any | None:
+        """The cached result of ``task``, or None (a miss) -- also for any file that does not
+        decode to a plausible result of ``task``: it is never trusted, the task runs again."""
         if self.root is None:
             return None
         path = self._path(task)
         try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError):  # missing, or unreadable: run the task again
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
             return None
-        if data.get("task") != json.loads(json.dumps(encode(task))):
-            return None  # a hash collision or a stale file: never trust it
-        return decode(data["result"])
+        except (OSError, UnicodeDecodeError) as err:
+            return _ignore(path, f"cannot read it ({err})")
+        try:
+            data = json.loads(text)
+            if not isinstance(data, dict) or set(data) != {"task", "result"}:
+                raise CacheDecodeError("not a cached task: expected the keys 'task' and "
+                                       "'result'")
+            if data["task"] != json.loads(json.dumps(encode(task))):
+                return None  # a hash collision or a stale file: never trust it
+            result = decode(data["result"])
+        except Exception as err:  # noqa: BLE001 - anything wrong with the file is a miss
+            return _ignore(path, f"{type(err).__name__}: {err}")
+        check = getattr(task, "valid_result", None)
+        if check is not None and not check(result):
+            return _ignore(path, f"not a result of a {type(task).__name__}")
+        return result
 
     def store(self, task: Any, result: Any) -> None:
         if self.root is None:
@@ -364,16 +507,26 @@ class _Cache:
             json.dump({"task": encode(task), "result": encode(result)}, fh)
 
 
+def _ignore(path: Path, why: str) -> None:
+    text = why if len(why) <= 200 else why[:200] + "..."
+    warnings.warn(f"ignoring the cache file {path} ({text}); running its task again",
+                  RuntimeWarning, stacklevel=3)
+    return None
+
+
 def clear_cache(root: str | os.PathLike) -> int:
     """Remove the cached task files in ``root`` (and ``root`` if then empty); returns how
-    many files were removed. Other files are left alone."""
+    many files were removed. Only files named like cache files (:func:`is_cache_file`) are
+    touched: anything else in ``root`` (notes, summaries, other results) is left alone."""
     root = Path(root)
     if not root.is_dir():
         return 0
     removed = 0
-    for path in root.glob("*.json"):
-        path.unlink(missing_ok=True)
-        removed += 1
+    for path in root.iterdir():
+        # a link is removed itself, never what it points to; folders are never touched
+        if is_cache_file(path) and (path.is_symlink() or path.is_file()):
+            path.unlink(missing_ok=True)
+            removed += 1
     try:
         root.rmdir()
     except OSError:
@@ -383,17 +536,20 @@ def clear_cache(root: str | os.PathLike) -> int:
 
 def encode(value: Any) -> Any:
     """``value`` as JSON-able data that :func:`decode` turns back into an equal value
-    (dicts with string keys, lists, tuples, numpy arrays and scalars, dataclasses)."""
+    (dicts with string keys, lists, tuples, numpy arrays and scalars, and the dataclasses
+    registered with :func:`register_cache_type`)."""
     if value is None or isinstance(value, bool | str):
         return value
     if isinstance(value, np.generic):
+        if value.dtype.kind not in _NUMERIC_KINDS:
+            raise TypeError(f"cannot cache numpy scalars of dtype {value.dtype}")
         return {"__np__": value.dtype.str, "v": encode(value.item())}
     if isinstance(value, int):
         return value
     if isinstance(value, float):
         return value if math.isfinite(value) else {"__float__": repr(value)}
     if isinstance(value, np.ndarray):
-        if value.dtype.kind not in "biuf":
+        if value.dtype.kind not in _NUMERIC_KINDS:
             raise TypeError(f"cannot cache arrays of dtype {value.dtype}")
         return {"__ndarray__": value.dtype.str, "shape": list(value.shape),
                 "data": [encode(x) for x in value.ravel().tolist()]}
@@ -409,37 +565,117 @@ def encode(value: Any) -> Any:
         return {k: encode(v) for k, v in value.items()}
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         cls = type(value)
-        return {"__dataclass__": f"{cls.__module__}:{cls.__qualname__}",
+        return {"__dataclass__": _type_tag(cls),
                 "fields": {f.name: encode(getattr(value, f.name))
                            for f in dataclasses.fields(value)}}
     raise TypeError(f"cannot cache a {type(value).__name__}")
 
 
+_NUMERIC_KINDS = "biuf"
+
+
+class CacheDecodeError(ValueError):
+    """Data that :func:`encode` cannot have written (or a type that is not allowed)."""
+
+
+def _tagged(data: dict[str, Any], tag: str, *others: str) -> None:
+    if set(data) != {tag, *others}:
+        raise CacheDecodeError(f"a {tag!r} entry needs exactly the keys "
+                               f"{sorted({tag, *others})}, got {sorted(data)}")
+
+
+def _numeric_dtype(text: Any) -> np.dtype:
+    if not isinstance(text, str) or len(text) > 8:
+        raise CacheDecodeError(f"bad dtype {text!r}")
+    dtype = np.dtype(text)
+    if dtype.kind not in _NUMERIC_KINDS:
+        raise CacheDecodeError(f"dtype {text!r} is not a number type")
+    return dtype
+
+
+def _scalar(value: Any) -> Any:
+    if isinstance(value, dict) and set(value) == {"__float__"}:
+        return decode(value)
+    if value is None or not isinstance(value, bool | int | float):
+        raise CacheDecodeError(f"not a number: {value!r}")
+    return value
+
+
 def decode(data: Any) -> Any:
-    """The inverse of :func:`encode`."""
+    """The inverse of :func:`encode`, for data it wrote: builds only plain values, numpy
+    numbers and arrays of numbers, tuples and the dataclasses registered with
+    :func:`register_cache_type` -- never imports or calls anything named in ``data``.
+    Raises :class:`CacheDecodeError` (a ValueError) for anything else."""
     if isinstance(data, list):
         return [decode(v) for v in data]
-    if not isinstance(data, dict):
+    if data is None or isinstance(data, bool | int | float | str):
         return data
+    if not isinstance(data, dict):
+        raise CacheDecodeError(f"not JSON data: {type(data).__name__}")
     if "__np__" in data:
-        return np.dtype(data["__np__"]).type(decode(data["v"]))
+        _tagged(data, "__np__", "v")
+        return _numeric_dtype(data["__np__"]).type(_scalar(data["v"]))
     if "__float__" in data:
-        return float(data["__float__"])
+        _tagged(data, "__float__")
+        text = data["__float__"]
+        if text not in ("nan", "inf", "-inf"):
+            raise CacheDecodeError(f"bad non-finite float {text!r}")
+        return float(text)
     if "__ndarray__" in data:
-        flat = [decode(x) for x in data["data"]]
-        return np.array(flat, dtype=np.dtype(data["__ndarray__"])).reshape(data["shape"])
+        _tagged(data, "__ndarray__", "shape", "data")
+        dtype = _numeric_dtype(data["__ndarray__"])
+        shape, flat = data["shape"], data["data"]
+        if not (isinstance(shape, list) and len(shape) <= 32
+                and all(isinstance(d, int) and not isinstance(d, bool) and d >= 0
+                        for d in shape)):
+            raise CacheDecodeError(f"bad array shape {shape!r}")
+        if not isinstance(flat, list) or len(flat) != math.prod(shape):
+            raise CacheDecodeError(f"array data do not fill the shape {shape}")
+        return np.array([_scalar(x) for x in flat], dtype=dtype).reshape(shape)
     if "__tuple__" in data:
+        _tagged(data, "__tuple__")
+        if not isinstance(data["__tuple__"], list):
+            raise CacheDecodeError("a tuple must be a list of items")
         return tuple(decode(v) for v in data["__tuple__"])
     if "__dataclass__" in data:
-        module, name = data["__dataclass__"].split(":")
-        cls: Any = importlib.import_module(module)
-        for part in name.split("."):
-            cls = getattr(cls, part)
-        return cls(**{k: decode(v) for k, v in data["fields"].items()})
+        _tagged(data, "__dataclass__", "fields")
+        cls = _CACHE_TYPES.get(data["__dataclass__"]) if isinstance(
+            data["__dataclass__"], str) else None
+        if cls is None:
+            raise CacheDecodeError(f"type {data['__dataclass__']!r} is not a cached result "
+                                   "type of kilo_env (register_cache_type)")
+        fields = data["fields"]
+        names = {f.name for f in dataclasses.fields(cls) if f.init}
+        if not isinstance(fields, dict):
+            raise CacheDecodeError(f"{cls.__name__}: fields must be a dict")
+        if not set(fields) <= names:
+            raise CacheDecodeError(f"{cls.__name__} has no field(s) {sorted(set(fields) - names)}")
+        return cls(**{k: decode(v) for k, v in fields.items()})
+    if any(k.startswith("__") for k in data):
+        raise CacheDecodeError(f"unknown tag(s) {sorted(k for k in data if k.startswith('__'))}")
     return {k: decode(v) for k, v in data.items()}
 
 
 # ----------------------------------------------------------------------------- command lines
+
+
+def seed_arg(text: str) -> int:
+    """An argparse type for ``--seed``: an integer >= 0 (numpy's seeds are non-negative)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
+    return value
+
+
+def path_arg(text: str) -> Path:
+    """An argparse type for output paths: not empty (``--out ""`` from an unset shell
+    variable would otherwise mean the current folder)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("must not be empty")
+    return Path(text)
 
 
 def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -451,21 +687,22 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
         "continues where it stopped when started again with the same --out.")
     group.add_argument("--workers", type=positive_int, default=None, metavar="N",
                        help="parallel workers (default: all local cores for --backend "
-                       "process; all the cluster's CPUs for --backend ray); 1 runs in this "
-                       "process")
+                       "process, at most 8 per core; all the cluster's CPUs for --backend "
+                       "ray); 1 runs in this process")
     group.add_argument("--backend", choices=BACKENDS, default="process",
                        help="process: local processes (default); ray: a Ray cluster "
                        "(pip install -e '.[scale]')")
     group.add_argument("--address", default=None, metavar="ADDR",
                        help="Ray cluster address for --backend ray, e.g. auto or "
                        "HEAD_IP:6379 (default: start a local Ray)")
-    group.add_argument("--cache-dir", type=Path, default=None, metavar="DIR",
+    group.add_argument("--cache-dir", type=path_arg, default=None, metavar="DIR",
                        help=f"where finished episodes are kept (default OUT/{CACHE_DIR_NAME}, "
                        "removed after a successful run; a given folder is kept)")
     group.add_argument("--keep-episodes", action="store_true",
                        help="keep the episode cache after a successful run")
     group.add_argument("--fresh", action="store_true",
-                       help="ignore and delete cached episodes of an earlier run first")
+                       help="ignore and delete cached episodes of an earlier run first (only "
+                       "the cache's own episode-*.json files; nothing else in the folder)")
     return parser
 
 
@@ -504,6 +741,10 @@ def sweep_options(args: argparse.Namespace, out_dir: str | os.PathLike | None
         raise ValueError(f"--backend must be one of {BACKENDS}, got {backend!r}")
     if workers is not None:
         workers = int_at_least("--workers", workers, 1)
+        most = max_local_workers()
+        if backend == "process" and workers > most:
+            raise ValueError(f"--workers: at most {most} local worker processes (8 per core "
+                             f"of this machine), got {workers}")
     if address is not None and backend != "ray":
         raise ValueError("--address needs --backend ray")
     cache = getattr(args, "cache_dir", None)

@@ -21,6 +21,7 @@ from kilo_env.baselines.experiments.sweep import (
     decode,
     encode,
     policy_fingerprint,
+    register_cache_type,
     run_task,
     run_tasks,
     sweep_options,
@@ -29,6 +30,7 @@ from kilo_env.baselines.experiments.sweep import (
 ENV = {"n_robots": 6, "max_cycles": 12}
 
 
+@register_cache_type  # the cache decodes only registered types
 @dataclass(frozen=True)
 class _Point:
     x: float
