@@ -138,6 +138,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run seed; episode k of every condition is seeded from it "
                         "(default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--sensitivity", action="store_true",
+                        help="instead of the figures: the sensitivity study of Fig. 3c and "
+                        "Fig. 5 to the model choices (sensitivity.csv/.json/.png; 5 runs per "
+                        "condition, --quick 3, --smoke 1 short one; docs/RESULTS.md)")
     add_sweep_arguments(parser)
 
 
@@ -170,6 +174,29 @@ def _check_args(args: argparse.Namespace) -> tuple[FigureConfig, tuple[int, ...]
     return config, figures, out, int(seed)
 
 
+def _run_sensitivity(args: argparse.Namespace, config: FigureConfig, out: Path,
+                     seed: int) -> int:
+    """``kilo-env figures --sensitivity`` (:mod:`kilo_env.baselines.experiments.sensitivity`)."""
+    from kilo_env.baselines.experiments.sensitivity import run_sensitivity, write_sensitivity
+
+    runs = {"smoke": 1, "quick": 3}.get(config.name, 5)
+    lengths = {"disperse_s": 20, "full_s": 40} if config.name == "smoke" else {}
+    workers = getattr(args, "workers", None) or default_workers()
+    t0 = time.perf_counter()
+    try:
+        rows = run_sensitivity(runs=runs, seed=seed, workers=int(workers),
+                               progress=not getattr(args, "no_progress", False), **lengths)
+    except KeyboardInterrupt as err:
+        print("kilo-env figures: interrupted", file=sys.stderr)
+        return int(getattr(err, "exit_code", 130))
+    paths = write_sensitivity(rows, out)
+    print(f"sensitivity study ({config.name} preset, {runs} runs per condition, seed {seed}) "
+          f"in {time.perf_counter() - t0:.1f} s")
+    for path in paths:
+        print(f"wrote {path}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Make the selected figures (``args`` from a parser set up by :func:`add_arguments`).
     Returns 0 (130 if interrupted while simulating, 143 on SIGTERM under ``kilo-env``); raises
@@ -182,6 +209,8 @@ def run(args: argparse.Namespace) -> int:
     config, figures, out, seed = _check_args(args)
     _require_matplotlib()
     check_writable_dir(out, "--out")  # before any work (and before --fresh deletes anything)
+    if getattr(args, "sensitivity", False):
+        return _run_sensitivity(args, config, out, seed)
     if getattr(args, "cache_dir", None) is not None:
         check_writable_dir(args.cache_dir, "--cache-dir")
     sweep = sweep_options(args, out)
