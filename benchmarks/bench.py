@@ -17,6 +17,10 @@ scaling      per-step time of 1 swarm (core + observations + rewards) for N = 10
              (target: grows no worse than N log N from 100 to 10,000)
 training     the default PPO recipe (``kilo_env.training.recipe``), a few rollouts: the wall share
              time spent in ``KiloVecEnv.step`` / ``reset`` (target: <= 20 %)
+metrics      ``env.metrics()`` (``kilo_env.measure.swarm_metrics``: errors, coverage, network,
+             lambda2) of 1 swarm of 10,000 robots after reset and one step, in a fresh
+             process; ``--metrics-1m`` adds 1,000,000 robots (targets: <= 0.5 s at 10,000,
+             <= 10 s and peak memory < 4 GiB at 1,000,000)
 ============ ===========================================================================
 
 The machine may be shared: the peers are measured in the same run (the ratios are what the
@@ -50,9 +54,14 @@ TARGETS = {
     "big_memory_bytes": 1024**3,
     "scaling_vs_nlogn": 1.0,
     "training_env_share": 0.20,
+    "metrics_10k_s": 0.5,
+    "metrics_1m_s": 10.0,
+    "metrics_1m_memory_bytes": 4 * 1024**3,
 }
 SCALING_N = (100, 200, 500, 1000, 2000, 5000, 10_000)
-ROWS = ("env", "vecenv", "big", "scaling", "training")
+METRICS_N = (10_000,)
+METRICS_BIG_N = 1_000_000
+ROWS = ("env", "vecenv", "big", "scaling", "training", "metrics")
 
 
 # =========================================================================== helpers
@@ -327,6 +336,95 @@ def bench_big(reps: int, steps: int, n: int = 10_000) -> dict[str, Any]:
     return out
 
 
+def _swarm_config(n: int):
+    """``SwarmConfig(n_robots=n)``; above the config's bound on ``n_robots`` (a memory guard
+    for the (B, N, K) arrays of training) that bound is lifted for this measurement only."""
+    from kilo_env.config import SWARM_BOUNDS, SwarmConfig
+
+    high = int(SWARM_BOUNDS["n_robots"].high)
+    if n <= high:
+        return SwarmConfig(n_robots=n)
+    cfg = SwarmConfig(n_robots=high)
+    object.__setattr__(cfg, "n_robots", n)
+    return cfg
+
+
+def _metrics_child(n: int, reps: int, queue) -> None:  # pragma: no cover - subprocess
+    import resource
+    import tracemalloc
+
+    from kilo_env.core import SwarmSim
+    from kilo_env.measure import swarm_metrics
+
+    t0 = time.perf_counter()
+    sim = SwarmSim(_swarm_config(n), n_swarms=1)
+    sim.reset(seed=0)
+    sim.step(_random_actions(np.random.default_rng(0), (1, n)))
+    res: dict[str, Any] = {"n": n, "setup_s": time.perf_counter() - t0, "links": int(sim.links.n)}
+    res["rss_before_bytes"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    hwm_reset = _reset_peak_rss()
+    tracemalloc.start()
+    w0 = time.perf_counter()
+    m = swarm_metrics(sim, 0)  # the first call (loads the compiled kernels from numba's cache)
+    res["first_s"] = time.perf_counter() - w0
+    res["traced_peak_bytes"] = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    walls, cpus = [], []
+    for _ in range(reps):
+        w0, c0 = time.perf_counter(), time.process_time()
+        m = swarm_metrics(sim, 0)
+        walls.append(time.perf_counter() - w0)
+        cpus.append(time.process_time() - c0)
+    res.update(median_s=statistics.median(walls), median_cpu_s=statistics.median(cpus),
+               min_s=min(walls), max_s=max(walls), reps=reps, backend=sim.backend)
+    # the process's peak while only the metrics ran (Linux: VmHWM after resetting it; the
+    # reset also resets ru_maxrss, so the lifetime peak is the larger of the two marks)
+    res["metrics_peak_rss_bytes"] = _vm_hwm() if hwm_reset else None
+    res["peak_rss_bytes"] = max(res["rss_before_bytes"], resource.getrusage(
+        resource.RUSAGE_SELF).ru_maxrss * 1024)
+    res["values"] = {k: m[k] for k in ("coverage_area_m2", "mean_degree", "giant_component",
+                                       "n_components", "lambda2", "robots_lost")}
+    queue.put(res)
+
+
+def _reset_peak_rss() -> bool:
+    """Reset the kernel's peak-RSS mark of this process (Linux ``clear_refs``)."""
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+        return _vm_hwm() is not None
+    except OSError:
+        return False
+
+
+def _vm_hwm() -> int | None:
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def bench_metrics(reps: int, sizes: tuple[int, ...] = METRICS_N) -> dict[str, Any]:
+    """``swarm_metrics`` of 1 swarm of each size, each in a fresh process (its own peak RSS:
+    the simulation's and the metrics')."""
+    import multiprocessing as mp
+
+    out: dict[str, Any] = {"load_before": _load(), "runs": []}
+    ctx = mp.get_context("spawn")
+    for n in sizes:
+        queue = ctx.Queue()
+        proc = ctx.Process(target=_metrics_child, args=(n, reps, queue))
+        proc.start()
+        out["runs"].append(queue.get(timeout=3600))
+        proc.join()
+    out["load_after"] = _load()
+    return out
+
+
 def bench_scaling(reps: int, sizes: tuple[int, ...] = SCALING_N, budget_s: float = 0.3
                   ) -> dict[str, Any]:
     """Per-step time of 1 swarm for every size (core + observations + rewards)."""
@@ -450,6 +548,25 @@ def summarise(res: dict[str, Any]) -> list[dict[str, Any]]:
         rows.append({"row": "step time growth N=100 -> 10,000 (x)", "measured": r["growth"],
                      "reference": r["nlogn_growth"], "target": "<= N log N growth",
                      "ratio": r["nlogn_growth"] / r["growth"]})
+    for run in (res.get("metrics") or {}).get("runs", []):
+        n = run["n"]
+        if n == 10_000:
+            rows.append({"row": "metrics() 1 swarm x 10,000 [ms]",
+                         "measured": 1e3 * run["median_s"], "reference": None,
+                         "target": "<= 500",
+                         "ratio": t["metrics_10k_s"] / max(run["median_s"], 1e-9)})
+        elif n == METRICS_BIG_N:
+            rows.append({"row": "metrics() 1 swarm x 1,000,000 [s]", "measured": run["median_s"],
+                         "reference": None, "target": "<= 10",
+                         "ratio": t["metrics_1m_s"] / max(run["median_s"], 1e-9)})
+            rows.append({"row": "metrics() 1 swarm x 1,000,000, peak RSS [MiB]",
+                         "measured": run["peak_rss_bytes"] / 2**20, "reference": None,
+                         "target": "< 4096",
+                         "ratio": t["metrics_1m_memory_bytes"] / run["peak_rss_bytes"]})
+        else:
+            rows.append({"row": f"metrics() 1 swarm x {n:,} [ms]",
+                         "measured": 1e3 * run["median_s"], "reference": None, "target": "-",
+                         "ratio": None})
     if res.get("training"):
         r = res["training"]
         rows.append({"row": "training: env share of PPO wall time [%]",
@@ -499,6 +616,16 @@ def print_report(res: dict[str, Any], file=sys.stdout) -> None:
         print(f"  scaling, all robots STOP (no contact passes): {stops}; growth "
               f"{r['stop_growth']:.0f} x", file=file)
         print(f"  scaling, contact pushes per robot and step: {pushes}", file=file)
+    for run in (res.get("metrics") or {}).get("runs", []):
+        print(f"  metrics {run['n']:,} robots ({run['links']:,} links, {run['backend']}): "
+              f"median {run['median_s']:.3f} s (cpu {run['median_cpu_s']:.3f} s, "
+              f"{run['min_s']:.3f} .. {run['max_s']:.3f}, {run['reps']} reps), first call "
+              f"{run['first_s']:.3f} s; peak RSS {run['peak_rss_bytes'] / 2**20:,.0f} MiB "
+              f"({run['rss_before_bytes'] / 2**20:,.0f} before the metrics"
+              + (f", {run['metrics_peak_rss_bytes'] / 2**20:,.0f} while they ran"
+                 if run.get("metrics_peak_rss_bytes") else "")
+              + f"), numpy's traced peak of one call {run['traced_peak_bytes'] / 2**20:,.0f} "
+              "MiB", file=file)
     if res.get("training"):
         r = res["training"]
         print(f"  training: {r['agent_steps']:,} agent-steps in {r['wall_s']:.1f} s "
@@ -562,6 +689,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the kilo_env backend (default: KILO_ENV_BACKEND or numba)")
     parser.add_argument("--training-rollouts", type=int, default=3,
                         help="PPO rollouts of the training row")
+    parser.add_argument("--metrics-1m", action="store_true",
+                        help="the metrics row also at 1,000,000 robots (~2 GiB, a few minutes)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -590,6 +719,9 @@ def run(args: argparse.Namespace) -> int:
         res["scaling"] = bench_scaling(reps, budget_s=0.3 * scale)
     if "training" in args.rows:
         res["training"] = bench_training(max(1, int(args.training_rollouts)))
+    if "metrics" in args.rows:
+        sizes = METRICS_N + ((METRICS_BIG_N,) if getattr(args, "metrics_1m", False) else ())
+        res["metrics"] = bench_metrics(reps, sizes)
     res["machine"]["load_end"] = _load()
     print_report(res)
     if args.json:

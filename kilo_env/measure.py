@@ -1,4 +1,11 @@
-"""The paper's metrics of one swarm of a :class:`SwarmSim`, from its true state."""
+"""The paper's metrics of one swarm of a :class:`SwarmSim`, from its true state.
+
+No metric builds an N x N array: the network metrics and the coverage use the link list the
+simulation already has (``sim.links``, the pairs closer than ``r_comm_m``, found at the
+current positions by every reset and step) when its range is the metrics' link range
+(:data:`LINK_RANGE_M`, and >= the coverage disks' diameter); otherwise their own pair search
+(:func:`kilo_env.metrics.link_pairs`, a cell list). Cost O(N log N) time, O(N + links) memory.
+"""
 
 from __future__ import annotations
 
@@ -67,8 +74,10 @@ def swarm_metrics(sim: SwarmSim, swarm: int = 0) -> dict[str, float]:
         for name, value in zip(("trueness", "precision", "accuracy"), errors, strict=True):
             out[f"coordinate_{name}_error"] = float(value)
         out["coordinate_mean_m"] = float(coord.mean())
-    out["coverage_area_m2"] = float(coverage_area(pos, COVER_RADIUS_M))
-    net = network_metrics(pos, LINK_RANGE_M)
+    links = swarm_link_pairs(sim, swarm)
+    cover_pairs = links if sim.config.r_comm_m >= 2.0 * COVER_RADIUS_M else None
+    out["coverage_area_m2"] = float(coverage_area(pos, COVER_RADIUS_M, pairs=cover_pairs))
+    net = network_metrics(pos, LINK_RANGE_M, pairs=links if _links_are_metric(sim) else None)
     out["mean_degree"] = float(net["mean_degree"])
     out["giant_component"] = int(net["giant_component"])
     out["n_components"] = int(net["n_components"])
@@ -76,6 +85,23 @@ def swarm_metrics(sim: SwarmSim, swarm: int = 0) -> dict[str, float]:
     out["robots_in_roi"] = int(robots_in_roi(pos, field.roi_half_width_m))
     out["robots_lost"] = sim.n_robots - out["giant_component"]
     return out
+
+
+def _links_are_metric(sim: SwarmSim) -> bool:
+    """Whether ``sim.links`` are the metrics' link pairs (the same range)."""
+    return float(sim.config.r_comm_m) == LINK_RANGE_M
+
+
+def swarm_link_pairs(sim: SwarmSim, swarm: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The true links ``(i, j)`` (i < j, sorted) of one swarm as robot indices within it: a
+    slice of the sorted flat ``sim.links`` (no copy of the other swarms' links)."""
+    links = sim.links
+    n = sim.n_robots
+    lo, hi = np.searchsorted(links.i, [swarm * n, (swarm + 1) * n])
+    off = swarm * n
+    i = np.asarray(links.i[lo:hi], dtype=np.int64)
+    j = np.asarray(links.j[lo:hi], dtype=np.int64)
+    return (i - off, j - off) if off else (i, j)
 
 
 def radii(sim: SwarmSim, swarm: int = 0, center_m: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
