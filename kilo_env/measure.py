@@ -1,10 +1,19 @@
 """The paper's metrics of one swarm of a :class:`SwarmSim`, from its true state.
 
+The network metrics link two robots closer than the radio range ``r_comm_m`` (the paper's
+10 cm by default): the same links as the robots' radio and the reward's ``lost`` term, so the
+three never disagree when the range changes.
+
 No metric builds an N x N array: the network metrics and the coverage use the link list the
 simulation already has (``sim.links``, the pairs closer than ``r_comm_m``, found at the
-current positions by every reset and step) when its range is the metrics' link range
-(:data:`LINK_RANGE_M`, and >= the coverage disks' diameter); otherwise their own pair search
-(:func:`kilo_env.metrics.link_pairs`, a cell list). Cost O(N log N) time, O(N + links) memory.
+current positions by every reset and step; the coverage only when the range is >= the
+coverage disks' diameter, else its own cell-list search). Cost O(N log N) time, O(N + links)
+memory.
+
+``time_to_consensus_s``: the first time from which the normalised precision error of the
+estimates has stayed below :data:`CONSENSUS_THRESHOLD` (the paper's 1e-4) up to now, inf
+while it is above (not reached; inf, unlike NaN, compares equal to itself); tracked step by step by :class:`kilo_env.task.Task` (a snapshot of the
+state alone cannot know it; :func:`swarm_metrics` reports what it is given).
 """
 
 from __future__ import annotations
@@ -22,7 +31,10 @@ from kilo_env.metrics import (
 COVER_RADIUS_M = 0.05
 """The paper's coverage disk: 3 robot radii, ~half the communication range."""
 LINK_RANGE_M = 0.10
-"""The paper's link rule for the camera-estimated network: closer than 10 cm."""
+"""The paper's link rule for the camera-estimated network: closer than 10 cm (the default
+``r_comm_m``; the metrics use the configured ``r_comm_m``)."""
+CONSENSUS_THRESHOLD = 1e-4
+"""Time to consensus: E_P / Var_ROI of the estimates below this [paper]."""
 
 METRIC_KEYS = (
     "time_s",
@@ -47,15 +59,18 @@ METRIC_KEYS = (
     "lambda2",
     "robots_in_roi",
     "robots_lost",
+    "time_to_consensus_s",
 )
 """Keys of :func:`swarm_metrics` for every field; fields with a camera mapping (radial: the
 radius, ramp: the distance to the diagonal) add ``coordinate_{trueness,precision,accuracy}_error``
 [m^2] and ``coordinate_mean_m``."""
 
 
-def swarm_metrics(sim: SwarmSim, swarm: int = 0) -> dict[str, float]:
+def swarm_metrics(sim: SwarmSim, swarm: int = 0,
+                  time_to_consensus_s: float = float("inf")) -> dict[str, float]:
     """All metrics of swarm ``swarm``. Errors are in sensor units^2 (``*_norm``: divided by the
-    field's variance over the ROI), coverage in m^2, counts as ints."""
+    field's variance over the ROI), coverage in m^2, counts as ints; ``time_to_consensus_s``
+    as tracked by the caller (see the module docstring)."""
     field = sim.fields[swarm]
     t = float(sim.time_s[swarm])
     z_gt, var = field.z_gt(t), field.variance(t)
@@ -77,19 +92,15 @@ def swarm_metrics(sim: SwarmSim, swarm: int = 0) -> dict[str, float]:
     links = swarm_link_pairs(sim, swarm)
     cover_pairs = links if sim.config.r_comm_m >= 2.0 * COVER_RADIUS_M else None
     out["coverage_area_m2"] = float(coverage_area(pos, COVER_RADIUS_M, pairs=cover_pairs))
-    net = network_metrics(pos, LINK_RANGE_M, pairs=links if _links_are_metric(sim) else None)
+    net = network_metrics(pos, float(sim.config.r_comm_m), pairs=links)
     out["mean_degree"] = float(net["mean_degree"])
     out["giant_component"] = int(net["giant_component"])
     out["n_components"] = int(net["n_components"])
     out["lambda2"] = float(net["lambda2"])
     out["robots_in_roi"] = int(robots_in_roi(pos, field.roi_half_width_m))
     out["robots_lost"] = sim.n_robots - out["giant_component"]
+    out["time_to_consensus_s"] = float(time_to_consensus_s)
     return out
-
-
-def _links_are_metric(sim: SwarmSim) -> bool:
-    """Whether ``sim.links`` are the metrics' link pairs (the same range)."""
-    return float(sim.config.r_comm_m) == LINK_RANGE_M
 
 
 def swarm_link_pairs(sim: SwarmSim, swarm: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -31,11 +31,13 @@ from kilo_env.config import field_of
 from kilo_env.core import SwarmSim
 from kilo_env.env_config import EnvConfig
 from kilo_env.fields import LIGHT_MAX
-from kilo_env.measure import swarm_metrics
+from kilo_env.measure import CONSENSUS_THRESHOLD, swarm_metrics
 from kilo_env.observation import ObservationLayout, build_observations
 from kilo_env.reward import REWARD_TERMS, combine, reward_shares, swarm_values
 
 __all__ = ["StepResult", "Task"]
+
+_PRECISION = REWARD_TERMS.index("precision")  # the share sum is E_P / Var of the estimates
 
 
 @dataclass(frozen=True)
@@ -83,6 +85,9 @@ class Task:
         """The non-zero reward weights."""
         self.term_sums = np.zeros((self.n_swarms, len(REWARD_TERMS)))
         """Episode sums ``(B, T)`` of every unweighted reward term (``REWARD_TERMS`` order)."""
+        self.consensus_since_s = np.full(self.n_swarms, np.inf)
+        """Per swarm: since when E_P / Var of the estimates has stayed below
+        ``kilo_env.measure.CONSENSUS_THRESHOLD`` (inf while above: not reached)."""
         self.last_shares: dict[str, np.ndarray] = {}
         """Unweighted per-robot shares ``(B, N)`` of every reward term at the last step."""
         self._renderer = None
@@ -102,8 +107,10 @@ class Task:
         self.sim.reset(seed=None if seed is None else int(seed), swarms=swarms, fields=fields)
         if swarms is None:
             self.term_sums[:] = 0.0
+            self.consensus_since_s[:] = np.inf
         else:
             self.term_sums[swarms] = 0.0
+            self.consensus_since_s[swarms] = np.inf
         return self.observations()
 
     def check_actions(self, actions: Any) -> np.ndarray:
@@ -125,6 +132,9 @@ class Task:
             rewards = per_robot
         terms = swarm_values(shares)
         self.term_sums += terms
+        below = terms[:, _PRECISION] < CONSENSUS_THRESHOLD
+        since = self.consensus_since_s
+        self.consensus_since_s = np.where(below, np.minimum(since, self.sim.time_s), np.inf)
         return StepResult(self.observations(), rewards, swarm_reward, terms,
                           self.sim.steps >= self.max_cycles, shares, truth[0])
 
@@ -141,7 +151,7 @@ class Task:
         every reward term and its index."""
         b = int(swarm)
         return {
-            "episode_metrics": swarm_metrics(self.sim, b),
+            "episode_metrics": swarm_metrics(self.sim, b, self.consensus_since_s[b]),
             "episode_reward_terms": dict(zip(REWARD_TERMS, self.term_sums[b].tolist(),
                                              strict=True)),
             "swarm": b,
@@ -150,7 +160,8 @@ class Task:
     # ------------------------------------------------------------------ analysis
     def metrics(self, swarm: int = 0) -> dict[str, float]:
         """The paper's metrics of swarm ``swarm`` now (:func:`kilo_env.measure.swarm_metrics`)."""
-        return swarm_metrics(self.sim, self._swarm(swarm))
+        b = self._swarm(swarm)
+        return swarm_metrics(self.sim, b, self.consensus_since_s[b])
 
     def state(self, swarm: int = 0) -> np.ndarray:
         """Global state ``(6 N,)`` float32 of one swarm: per robot x / h, y / h, cos, sin of

@@ -272,7 +272,9 @@ def test_other_fields_run(field):
     for _ in range(20):
         _, rewards, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
     assert np.isfinite(list(rewards.values())).all()
-    assert np.isfinite(list(env.metrics().values())).all()
+    m = env.metrics()
+    assert m.pop("time_to_consensus_s") == np.inf  # 20 random steps reach no consensus
+    assert np.isfinite(list(m.values())).all()
 
 
 def test_user_callable_and_image_fields():

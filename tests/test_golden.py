@@ -17,4 +17,5 @@ def test_trajectories_match_the_recording(backend):
         ref = want[f"{backend}/{key}"]
         assert value.shape == ref.shape, key
         assert value.dtype == ref.dtype, key
-        assert np.array_equal(value, ref), f"{key} differs from the recording"
+        same = np.array_equal(value, ref, equal_nan=value.dtype.kind == "f")  # NaN is NaN
+        assert same, f"{key} differs from the recording"

@@ -345,10 +345,11 @@ def test_swarm_metrics_match_the_dense_definitions(n, steps):
                                                       rel=1e-12)
 
 
-def test_swarm_metrics_own_search_when_the_comm_range_differs():
-    sim = _sim(300, 1, r_comm_m=0.07)  # links at 7 cm: the metrics search at 10 cm
-    pos = sim.pos[1]
-    adj = dense_adjacency(pos, LINK_RANGE_M)
+def test_swarm_metrics_link_at_the_comm_range_and_cover_with_their_own_search():
+    sim = _sim(300, 1, r_comm_m=0.07)  # links at 7 cm: the network is the 7 cm graph, the
+    pos = sim.pos[1]  # coverage (disks of 5 cm, touching at 10 cm) searches its own pairs
+    assert LINK_RANGE_M == 0.10
+    adj = dense_adjacency(pos, 0.07)
     m = swarm_metrics(sim, 1)
     assert m["mean_degree"] == pytest.approx(adj.sum() / 300, rel=1e-12)
     assert m["lambda2"] == pytest.approx(dense_lambda2(adj), abs=1e-10)

@@ -249,3 +249,32 @@ except ImportError as err:
                          timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+def test_time_to_consensus_is_the_first_time_E_P_stays_below_the_threshold():
+    from kilo_env.measure import CONSENSUS_THRESHOLD
+    from kilo_env.metrics import time_to_threshold
+
+    env = kilo_env.parallel_env(n_robots=12, max_cycles=300)  # consensus alone:
+    env.reset(seed=2)  # the connected start patch stands still and averages its neighbours
+    times, ep = [], []
+    assert env.metrics()["time_to_consensus_s"] == np.inf  # not reached
+    while env.agents:
+        env.step(dict.fromkeys(env.agents, np.array([0, 4, 0])))  # NEIGHBOURS averaging
+        m = env.metrics()
+        times.append(m["time_s"])
+        ep.append(m["precision_error_norm"])
+    want = time_to_threshold(np.array(times), np.array(ep), CONSENSUS_THRESHOLD)
+    got = m["time_to_consensus_s"]
+    assert np.isfinite(want) and got == want
+    env.reset(seed=3)
+    assert env.metrics()["time_to_consensus_s"] == np.inf
+
+
+def test_metrics_and_the_lost_term_use_one_link_range():
+    env = kilo_env.parallel_env(n_robots=30, max_cycles=50, r_comm_m=0.12)
+    env.reset(seed=0)
+    for _ in range(30):
+        _, _, _, _, infos = env.step({a: env.action_space(a).sample() for a in env.agents})
+    m = env.metrics()
+    assert infos["kilobot_0"]["term_lost"] == pytest.approx(m["robots_lost"] / 30)
