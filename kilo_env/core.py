@@ -132,6 +132,7 @@ class SwarmSim:
         self._no_degrees = np.zeros(0, dtype=np.int64)  # the default radio reads no degrees
         self._contact_stats = np.zeros(len(CONTACT_STATS), dtype=np.int64)
         self._true_light = np.zeros((b, n))  # the noise-free field of the last light reading
+        self._all_swarms = np.arange(b)
 
     # ------------------------------------------------------------------ time
     @property
@@ -372,7 +373,7 @@ class SwarmSim:
         their neighbour tables; refresh the true link list. ``links``: the pairs of those
         swarms if already found (flat over them)."""
         r_comm = self.config.r_comm_m
-        idx = np.arange(self.n_swarms) if swarms is None else swarms
+        idx = self._all_swarms if swarms is None else swarms
         if links is None:
             links = pairs_within(self.pos[idx], r_comm, backend=self.backend)
             self._links_pos[:] = self.pos
@@ -416,6 +417,11 @@ class SwarmSim:
         """The noise-free field at every robot at its last light reading (the last reset or
         step), ``(B, N)`` [sensor units]: what the readings ``light`` are noisy versions of."""
         return self._true_light.copy()
+
+    @property
+    def true_light(self) -> np.ndarray:
+        """:meth:`true_field` without the copy (read it, do not write it)."""
+        return self._true_light
 
     def ground_truth(self) -> tuple[np.ndarray, np.ndarray]:
         """``(z_gt, variance)``, each ``(B,)``: every swarm's field's true mean over the ROI and

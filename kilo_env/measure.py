@@ -11,9 +11,10 @@ coverage disks' diameter, else its own cell-list search). Cost O(N log N) time, 
 memory.
 
 ``time_to_consensus_s``: the first time from which the normalised precision error of the
-estimates has stayed below :data:`CONSENSUS_THRESHOLD` (the paper's 1e-4) up to now, inf
-while it is above (not reached; inf, unlike NaN, compares equal to itself); tracked step by step by :class:`kilo_env.task.Task` (a snapshot of the
-state alone cannot know it; :func:`swarm_metrics` reports what it is given).
+estimates has stayed below :data:`CONSENSUS_THRESHOLD` (the paper's 1e-4) up to now; inf
+while it is above (not reached; inf, unlike NaN, compares equal to itself). The
+:class:`kilo_env.task.Task` tracks it step by step (a snapshot of the state cannot know it);
+:func:`swarm_metrics` reports what it is given.
 """
 
 from __future__ import annotations

@@ -179,7 +179,7 @@ def _shares_numba(sim: Sim, terms: tuple[str, ...], inputs: ShareInputs) -> dict
     want_lost = "lost" in terms
     est = sim.estimate
     zc_est = _row_means(est) if want_est and n else np.zeros(b)
-    spatial = np.asarray(sim.true_field(), dtype=np.float64) if want_sp else est
+    spatial = sim.true_light if want_sp else est  # read only
     zc_sp = _row_means(spatial) if want_sp and n else np.zeros(b)
     giant = inputs.giant if want_lost else np.zeros((b, n), dtype=bool)
     out = np.empty((len(_KERNEL_TERMS), b, n))

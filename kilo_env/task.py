@@ -19,8 +19,7 @@ of every swarm, auto-reset of finished swarms).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -40,9 +39,9 @@ __all__ = ["StepResult", "Task"]
 _PRECISION = REWARD_TERMS.index("precision")  # the share sum is E_P / Var of the estimates
 
 
-@dataclass(frozen=True)
-class StepResult:
-    """What :meth:`Task.step` returns (shapes in the module docstring)."""
+class StepResult(NamedTuple):
+    """What :meth:`Task.step` returns (shapes in the module docstring); a named tuple, cheap
+    to build every step."""
 
     observations: np.ndarray
     rewards: np.ndarray
@@ -126,15 +125,15 @@ class Task:
         self.last_shares = shares
         per_robot = combine(shares, self.weights)
         swarm_reward = per_robot.sum(axis=1)
-        if self.config.reward == "shared":  # a read-only view: every robot the swarm's reward
-            rewards = np.broadcast_to(swarm_reward[:, None], per_robot.shape)
+        if self.config.reward == "shared":  # every robot the swarm's reward
+            rewards = swarm_reward[:, None].repeat(self.n_robots, axis=1)
         else:
             rewards = per_robot
         terms = swarm_values(shares)
         self.term_sums += terms
-        below = terms[:, _PRECISION] < CONSENSUS_THRESHOLD
         since = self.consensus_since_s
-        self.consensus_since_s = np.where(below, np.minimum(since, self.sim.time_s), np.inf)
+        np.minimum(since, self.sim.time_s, out=since)
+        since[terms[:, _PRECISION] >= CONSENSUS_THRESHOLD] = np.inf  # not below: not reached
         return StepResult(self.observations(), rewards, swarm_reward, terms,
                           self.sim.steps >= self.max_cycles, shares, truth[0])
 
