@@ -86,8 +86,11 @@ def test_a_signal_stops_the_worker_pool_and_exits_with_one_line(tmp_path, sig, c
             "30", "--max-cycles", "50000", "--episodes", "4", "--workers", "2",
             "--out", str(tmp_path / "out")]
     # a session of its own: SIGINT goes to the whole group, like Ctrl-C in a terminal
+    # SIGINT back to its default in the child: a test run started in the background (nohup,
+    # `cmd &`) inherits it ignored, and kilo-env keeps an inherited "ignore", as Python does
     proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            cwd=REPO, start_new_session=True)
+                            cwd=REPO, start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 120
         workers: set[int] = set()
@@ -136,12 +139,16 @@ def _cmdline(pid: int) -> str:
 
 @pytest.mark.parametrize("sig, code, word", [(signal.SIGTERM, 143, "terminated"),
                                               (signal.SIGINT, 130, "interrupted")])
-def test_run_command_turns_signals_into_one_line(sig, code, word, capsys):
+def test_run_command_turns_signals_into_one_line(sig, code, word, capsys, request):
     def work():
         os.kill(os.getpid(), sig)
         time.sleep(5)
         return 0
 
+    if signal.getsignal(sig) == signal.SIG_IGN:  # a background test run: as a foreground one
+        signal.signal(sig, signal.default_int_handler if sig == signal.SIGINT
+                      else signal.SIG_DFL)
+        request.addfinalizer(lambda: signal.signal(sig, signal.SIG_IGN))
     before = signal.getsignal(sig)
     t0 = time.perf_counter()
     assert run_command("demo", work) == code

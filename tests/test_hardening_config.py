@@ -104,8 +104,12 @@ def test_negative_zero_is_stored_as_positive_zero(name):
     assert value == 0.0 and math.copysign(1.0, value) == 1.0
 
 
+CHOICE_FIELDS = {"radio": str, "motion_noise_redraw": str, "robot_integers": bool}
+"""The non-numeric SwarmConfig fields besides ``field`` (checked against their choices)."""
+
+
 def test_every_numeric_field_has_a_bound():
-    numeric = {f.name for f in dataclasses.fields(SwarmConfig)} - {"field"}
+    numeric = {f.name for f in dataclasses.fields(SwarmConfig)} - {"field", *CHOICE_FIELDS}
     assert set(SWARM_BOUNDS) == numeric
     assert set(ENV_BOUNDS) == {"max_cycles", "max_neighbours", "render_size_px",
                                "render_extent_m"}
@@ -116,7 +120,8 @@ def test_defaults_are_unchanged_python_values():
     for f in dataclasses.fields(SwarmConfig):
         if f.name != "field":
             assert getattr(cfg, f.name) == f.default, f.name
-            assert type(getattr(cfg, f.name)) is (int if f.name in INT_FIELDS else float)
+            want = CHOICE_FIELDS.get(f.name, int if f.name in INT_FIELDS else float)
+            assert type(getattr(cfg, f.name)) is want, f.name
 
 
 def test_replace_checks_again():

@@ -56,7 +56,9 @@ def run_env(field, backend: str, steps: int, **kwargs) -> list[float]:
             obs, rew, *_ = env.step(acts)
             assert all(np.isfinite(o).all() for o in obs.values())
             rewards.append(next(iter(rew.values())))
-        assert np.isfinite(list(env.metrics().values())).all()
+        m = env.metrics()
+        assert m.pop("time_to_consensus_s") > 0  # inf: moving robots reach no consensus
+        assert np.isfinite(list(m.values())).all()
     return rewards
 
 

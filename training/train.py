@@ -31,6 +31,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import os
+import re
 import signal
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -307,8 +308,11 @@ def _run(config: TrainConfig, run_dir: Path, state: CheckpointState | None, prog
                     try:
                         model.learn(end - model.num_timesteps, callback=stage_callbacks,
                                     reset_num_timesteps=False)
-                    except ValueError as err:
-                        if _finite(model) and "invalid values" not in str(err):
+                    except (ValueError, RuntimeError) as err:  # torch raises either
+                        text = str(err)
+                        non_finite = ("invalid values" in text
+                                      or re.search(r"\b(inf|nan)\b", text) is not None)
+                        if _finite(model) and not non_finite:
                             raise
                         raise TrainingDiverged(
                             f"training diverged at {model.num_timesteps:,} agent-steps: the "

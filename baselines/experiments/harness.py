@@ -49,13 +49,16 @@ class Evaluation:
 
 
 def summarise(finals: list[dict[str, float]]) -> dict[str, dict[str, float]]:
-    """``{metric: {"mean", "std", "min", "max"}}`` across episodes (std: population)."""
+    """``{metric: {"mean", "std", "min", "max"}}`` across episodes (std: population; 0 when
+    every episode is the same infinity, e.g. ``time_to_consensus_s`` = inf: not reached)."""
     if not finals:
         return {}
     out = {}
     for key in finals[0]:
         values = np.array([f[key] for f in finals], dtype=np.float64)
-        out[key] = {"mean": float(values.mean()), "std": float(values.std()),
+        same_inf = bool(np.isinf(values[0]) and (values == values[0]).all())
+        out[key] = {"mean": float(values.mean()),
+                    "std": 0.0 if same_inf else float(values.std()),
                     "min": float(values.min()), "max": float(values.max())}
     return out
 
