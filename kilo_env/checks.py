@@ -99,12 +99,23 @@ def seed_or_none(value: Any, name: str = "seed") -> int | None:
     return int(value)
 
 
-def positive_int(text: str) -> int:
-    """argparse type: an integer >= 1."""
+def _int_arg(text: str, low: int, not_int: str, too_low: str) -> int:
+    """``int(text)`` if it is >= ``low``, else argparse's error with the given message."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {value}")
+        raise argparse.ArgumentTypeError(not_int.format(text=text)) from None
+    if value < low:
+        raise argparse.ArgumentTypeError(too_low.format(value=value))
     return value
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    return _int_arg(text, 1, "expected an integer, got {text!r}", "must be >= 1, got {value}")
+
+
+def seed_arg(text: str) -> int:
+    """An argparse type for ``--seed``: an integer >= 0 (numpy's seeds are non-negative)."""
+    return _int_arg(text, 0, "invalid int value: {text!r}",
+                    "must be an integer >= 0, got {value}")

@@ -58,9 +58,10 @@ def params(cfg) -> MessageParams:
                          float(cfg.radio_edge_start) * r_mm, r_mm, bool(cfg.robot_integers))
 
 
+@njit(cache=True)
 def simple(prm: MessageParams | tuple) -> bool:
     """Whether every message has the same success probability ``p_heard`` (the default
-    model: no crowding, no edge loss)."""
+    model: no crowding, no edge loss); compiled, so the kernels use it too."""
     return not prm[3] and not prm[6] < prm[7]
 
 
@@ -79,7 +80,7 @@ def sender_degrees(links: Pairs, n_flat: int) -> np.ndarray:
 def _p_message(prm, d_mm, k_sender):
     """P(a receiver at ``d_mm`` hears a sender with ``k_sender`` robots in range) in a step."""
     p_heard, _, _, crowded, p_success, per_step, edge_mm, r_mm, _ = prm
-    if not crowded and not edge_mm < r_mm:
+    if simple(prm):
         return p_heard
     pb = p_success
     if crowded:
@@ -163,7 +164,7 @@ def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg):
     ``offs[s] .. offs[s + 1]`` (both robots of a link are in one swarm)."""
     heard_count, heard_sum, nb_mask, nb_dist, nb_est, nb_sig = tables
     p_heard, noise_mm, min_mm = prm[0], prm[1], prm[2]
-    uniform = not prm[3] and not prm[6] < prm[7]
+    uniform = simple(prm)
     int_mm = prm[8]
     n = heard_count.shape[1]
     k_max = nb_mask.shape[2]

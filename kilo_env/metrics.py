@@ -761,6 +761,16 @@ def union_find_labels(i, j, n):
     return parent
 
 
+@njit(cache=True, inline="always")
+def _overlapping(x, y, dup, a, b, r2x4):
+    """Whether the disks of distinct centres ``a`` and ``b`` (neither a duplicate) overlap."""
+    if dup[a] or dup[b]:
+        return False
+    dx = x[b] - x[a]
+    dy = y[b] - y[a]
+    return dx * dx + dy * dy < r2x4
+
+
 @njit(cache=True)
 def coverage_kernel(x, y, i, j, r):
     """Union area of the disks of radius ``r`` at ``(x, y)`` (see :func:`coverage_area`)
@@ -779,14 +789,9 @@ def coverage_kernel(x, y, i, j, r):
             dup[max(i[e], j[e])] = True
     cnt = np.zeros(n + 1, np.int64)
     for e in range(i.shape[0]):
-        a = i[e]
-        b = j[e]
-        if not (dup[a] or dup[b]):
-            dx = x[b] - x[a]
-            dy = y[b] - y[a]
-            if dx * dx + dy * dy < r2x4:
-                cnt[a + 1] += 1
-                cnt[b + 1] += 1
+        if _overlapping(x, y, dup, i[e], j[e], r2x4):
+            cnt[i[e] + 1] += 1
+            cnt[j[e] + 1] += 1
     for v in range(n):
         cnt[v + 1] += cnt[v]
     nb = np.empty(cnt[n], np.int32)
@@ -794,14 +799,11 @@ def coverage_kernel(x, y, i, j, r):
     for e in range(i.shape[0]):
         a = i[e]
         b = j[e]
-        if not (dup[a] or dup[b]):
-            dx = x[b] - x[a]
-            dy = y[b] - y[a]
-            if dx * dx + dy * dy < r2x4:
-                nb[fill[a]] = b
-                fill[a] += 1
-                nb[fill[b]] = a
-                fill[b] += 1
+        if _overlapping(x, y, dup, a, b, r2x4):
+            nb[fill[a]] = b
+            fill[a] += 1
+            nb[fill[b]] = a
+            fill[b] += 1
     x0 = 0.0
     y0 = 0.0
     n_unique = 0

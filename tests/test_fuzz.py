@@ -34,6 +34,7 @@ from kilo_env.fields import (  # noqa: E402
     RampField,
 )
 from kilo_env.reward import REWARD_TERMS  # noqa: E402
+from tests.test_hardening_config import swarm_config as bounded_swarm_config  # noqa: E402
 
 BACKENDS = ["numpy", "numba"] if kb.HAVE_NUMBA else ["numpy"]
 INT_FIELDS = ("n_robots", "substeps", "n_signals")
@@ -79,17 +80,8 @@ def values_for(name: str, bounds=SWARM_BOUNDS) -> st.SearchStrategy:
 
 
 def swarm_config(**kwargs) -> SwarmConfig:
-    """The one setting fuzzed alone, with partners that let it reach its bounds."""
-    base: dict = {"n_robots": 3}
-    if "radius_m" in kwargs:
-        base["init_spacing_m"] = 10.0
-    if "init_spacing_m" in kwargs:
-        base["radius_m"] = 1e-3
-    if "firmware_neighbour_weight" in kwargs:
-        base["neighbour_memory"] = 0.0
-    if "neighbour_memory" in kwargs:
-        base["firmware_neighbour_weight"] = 0.0
-    return SwarmConfig(**{**base, **kwargs})
+    """The one setting fuzzed alone, with partners that let it reach its bounds (3 robots)."""
+    return bounded_swarm_config(**{"n_robots": 3, **kwargs})
 
 
 def assert_stored(value, name: str, bound) -> None:

@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from kilo_env.checks import int_at_least, positive_int
+from kilo_env.checks import int_at_least, positive_int, seed_arg
 
 __all__ = [
     "BACKENDS",
@@ -657,17 +657,6 @@ def decode(data: Any) -> Any:
 
 
 # ----------------------------------------------------------------------------- command lines
-
-
-def seed_arg(text: str) -> int:
-    """An argparse type for ``--seed``: an integer >= 0 (numpy's seeds are non-negative)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"invalid int value: {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {value}")
-    return value
 
 
 def path_arg(text: str) -> Path:

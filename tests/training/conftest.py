@@ -7,7 +7,22 @@ import pytest
 pytest.importorskip("stable_baselines3")
 pytest.importorskip("torch")
 
+from stable_baselines3.common.callbacks import BaseCallback  # noqa: E402
+
 from kilo_env.training.config import PPOSettings, Stage, TrainConfig  # noqa: E402
+
+
+class InterruptAt(BaseCallback):
+    """Raises KeyboardInterrupt (what Ctrl-C does) once the run passes ``steps``."""
+
+    def __init__(self, steps: int):
+        super().__init__()
+        self.steps = steps
+
+    def _on_step(self) -> bool:
+        if self.model.num_timesteps >= self.steps:
+            raise KeyboardInterrupt
+        return True
 
 
 def tiny_config(total_steps: int = 1280, seed: int = 0, **overrides) -> TrainConfig:

@@ -26,22 +26,9 @@ from kilo_env.training.checkpoint import read_checkpoint
 from kilo_env.training.cli import main
 from kilo_env.training.config import PPOSettings, Stage, TrainConfig
 from kilo_env.training.train import NothingToDo, TrainingInterrupted, train
-from tests.training.conftest import tiny_config
+from tests.training.conftest import InterruptAt, tiny_config
 
 REPO = Path(__file__).resolve().parents[2]
-
-
-class InterruptAt(BaseCallback):
-    """Raises KeyboardInterrupt (what Ctrl-C does) once the run passes ``steps``."""
-
-    def __init__(self, steps: int):
-        super().__init__()
-        self.steps = steps
-
-    def _on_step(self) -> bool:
-        if self.model.num_timesteps >= self.steps:
-            raise KeyboardInterrupt
-        return True
 
 
 class StartSteps(BaseCallback):

@@ -14,29 +14,15 @@ import numpy as np
 import pytest
 import torch
 from stable_baselines3 import PPO
-from stable_baselines3.common.callbacks import BaseCallback
 
 from kilo_env.baselines import make_policy
 from kilo_env.baselines.experiments.harness import evaluate
 from kilo_env.training.checkpoint import read_checkpoint
 from kilo_env.training.config import TrainConfig
 from kilo_env.training.train import TrainingInterrupted, train
-from tests.training.conftest import tiny_config
+from tests.training.conftest import InterruptAt, tiny_config
 
 ENV = {"n_robots": 10, "field": "radial", "max_cycles": 12}
-
-
-class InterruptAt(BaseCallback):
-    """Raises KeyboardInterrupt (what Ctrl-C does) once the run passes ``steps``."""
-
-    def __init__(self, steps: int):
-        super().__init__()
-        self.steps = steps
-
-    def _on_step(self) -> bool:
-        if self.model.num_timesteps >= self.steps:
-            raise KeyboardInterrupt
-        return True
 
 
 def weights(path: Path) -> dict[str, torch.Tensor]:
