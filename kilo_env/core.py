@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from kilo_env import backend as _backend
-from kilo_env import estimates, messages, motion, sensing, stepper
+from kilo_env import estimates, inbox, messages, motion, sensing, stepper
 from kilo_env.actions import N_MOTIONS, N_UPDATES, in_range_kernel
 from kilo_env.backend import plain
 from kilo_env.checks import is_int
@@ -65,6 +65,9 @@ class SwarmSim:
     steps          (B,)         control steps since reset
     heard_count    (B, N)       neighbours heard in the last control step
     heard_sum      (B, N)       sum of their estimates
+    inbox          Inbox        what each robot averages with: the latest estimate of each
+                                sender heard since its last estimate change, at most
+                                ``MAX_SENDERS`` (:mod:`kilo_env.inbox`)
     nb_mask        (B, N, K)    which of the K listed neighbour slots are filled
     nb_dist_mm     (B, N, K)    distance estimates of the K nearest heard neighbours [mm]
     nb_estimate    (B, N, K)    their estimates [sensor units]
@@ -119,6 +122,7 @@ class SwarmSim:
         self.steps = np.zeros(b, dtype=np.int64)
         self.heard_count = np.zeros((b, n), dtype=np.int64)
         self.heard_sum = np.zeros((b, n))
+        self.inbox = inbox.empty_inbox(b, n)
         self.nb_mask = np.zeros((b, n, k), dtype=bool)
         self.nb_dist_mm = np.zeros((b, n, k))
         self.nb_estimate = np.zeros((b, n, k))
@@ -183,6 +187,8 @@ class SwarmSim:
         self.signal[idx] = 0
         self.last_action[idx] = 0
         self.steps[idx] = 0
+        for part in self.inbox[:2]:
+            part[idx] = 0
         resolve_contacts(pos, cfg.radius_m, backend=self.backend)
         self.pos[idx] = pos
         self._sense_light(idx, self._draw_light_noise(m))
@@ -334,16 +340,18 @@ class SwarmSim:
 
     # ------------------------------------------------------------------ stages
     def _update_estimates(self, rule: np.ndarray) -> None:
+        box = self.inbox
         self.estimate, self.sample_count = estimates.update_estimates(
-            self.config, rule, self.estimate, self.light, self.heard_count, self.heard_sum,
+            self.config, rule, self.estimate, self.light, box.count, box.total,
             self.sample_count)
+        inbox.clear_numpy(box, rule != 0)  # every rule but HOLD ends the update window
 
     def _advance_numba(self, a: np.ndarray, unoise: np.ndarray) -> Pairs:
         """Estimates, signals, motion with contacts and the new links in one compiled call."""
         if self._step_params is None:
             self._step_params = plain(stepper.step_params(self.config))
         links = self.links
-        st = stepper.StepState(a, self.estimate, self.light, self.heard_count, self.heard_sum,
+        st = stepper.StepState(a, self.estimate, self.light, self.inbox.count, self.inbox.total,
                                self.sample_count, self.pos, self.heading, self.leg_gain, unoise,
                                self.signal, self.last_action,
                                np.asarray(links.i, dtype=np.int64),
@@ -386,24 +394,35 @@ class SwarmSim:
             self.config, self.estimate if swarms is None else self.estimate[idx])
         deg = (self._no_degrees if messages.simple(prm)
                else messages.sender_degrees(links, len(idx) * self.n_robots))
+        got = np.empty(2 * links.n, dtype=bool)
         if self.backend == "numba":
-            if swarms is None:  # the kernel writes the tables in place
+            if swarms is None:  # the kernels write the tables and the inbox in place
                 tables = (self.heard_count, self.heard_sum, self.nb_mask, self.nb_dist_mm,
                           self.nb_estimate, self.nb_signal)  # messages.Tables, as a plain tuple
                 threads = min(_backend.get_threads(), self.n_swarms)
-                args = (links.i, links.j, links.dist, u, g, prm, est, self.signal, tables, deg)
+                args = (links.i, links.j, links.dist, u, g, prm, est, self.signal, tables, deg,
+                        got)
                 if threads < 2:
                     messages.deliver_kernel(*args)
                 else:
                     messages.deliver_parallel(*args, threads)
+                inbox.merge_kernel(*_message_ends(links), u, got, est, *self.inbox)
                 return
             tables = messages.empty_tables(len(idx), self.n_robots, k)
             messages.deliver_kernel(links.i, links.j, links.dist, u, g, prm, est,
-                                    self.signal[idx], tables, deg)
+                                    self.signal[idx], tables, deg, got)
+            box = inbox.Inbox(*(part[idx] for part in self.inbox))
+            inbox.merge_kernel(*_message_ends(links), u, got, est, *box)
         else:
-            tables = messages.deliver_numpy(links, u, g, prm, est, self.signal[idx], k, deg)
+            tables = messages.deliver_numpy(links, u, g, prm, est, self.signal[idx], k, deg,
+                                            got_out=got)
+            recv, send = _message_ends(links)
+            box = inbox.merge_numpy(inbox.Inbox(*(part[idx] for part in self.inbox)),
+                                    recv[got], send[got], u[got], est)
         for name, values in zip(names, tables, strict=True):
             getattr(self, name)[idx] = values
+        for part, values in zip(self.inbox, box, strict=True):
+            part[idx] = values
 
     # ------------------------------------------------------------------ truth
     def _field_values(self, swarms: np.ndarray | None = None) -> np.ndarray:
@@ -435,6 +454,12 @@ class SwarmSim:
         lo, hi = swarm * self.n_robots, (swarm + 1) * self.n_robots
         keep = (links.i >= lo) & (links.i < hi)
         return links.i[keep] - lo, links.j[keep] - lo
+
+
+def _message_ends(links: Pairs) -> tuple[np.ndarray, np.ndarray]:
+    """``(recv, send)`` of the ``2 L`` messages over ``links`` in the delivery order: every
+    ``i -> j`` message (``j`` sends), then every ``j -> i``."""
+    return np.concatenate([links.i, links.j]), np.concatenate([links.j, links.i])
 
 
 def _hex_patch(n: int, spacing_m: float) -> np.ndarray:

@@ -108,12 +108,12 @@ def empty_tables(m: int, n: int, k: int) -> Tables:
 
 
 def deliver_numpy(links: Pairs, u: np.ndarray, g: np.ndarray, prm: MessageParams,
-                  est: np.ndarray, sig: np.ndarray, k: int, deg: np.ndarray | None = None
-                  ) -> Tables:
+                  est: np.ndarray, sig: np.ndarray, k: int, deg: np.ndarray | None = None,
+                  got_out: np.ndarray | None = None) -> Tables:
     """The tables of ``M`` swarms (``est``, ``sig`` ``(M, N)``: what the senders broadcast)
     after the messages over ``links`` (flat over those swarms) with draws ``u``, ``g``
-    (``2 L`` each); ``deg``: :func:`sender_degrees` (for the crowded radio). Numpy
-    reference."""
+    (``2 L`` each); ``deg``: :func:`sender_degrees` (for the crowded radio); ``got_out``
+    (``2 L`` bools), if given, receives which messages got through. Numpy reference."""
     m, n = est.shape
     recv = np.concatenate([links.i, links.j])
     send = np.concatenate([links.j, links.i])
@@ -129,6 +129,8 @@ def deliver_numpy(links: Pairs, u: np.ndarray, g: np.ndarray, prm: MessageParams
             pb = np.where(dist_mm > edge_mm,
                           pb * np.maximum(0.0, (r_mm - dist_mm) / (r_mm - edge_mm)), pb)
         got = u < 1.0 - (1.0 - pb) ** per_step
+    if got_out is not None:
+        got_out[:] = got
     noise = g * noise_mm
     recv, send = recv[got], send[got]
     dist_mm = np.maximum(dist_mm[got] + noise[got], min_mm)
@@ -159,7 +161,7 @@ def deliver_numpy(links: Pairs, u: np.ndarray, g: np.ndarray, prm: MessageParams
 
 
 @njit(cache=True)
-def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg):
+def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg, got):
     """:func:`deliver_kernel` for swarms ``lo .. hi - 1``; their links are
     ``offs[s] .. offs[s + 1]`` (both robots of a link are in one swarm)."""
     heard_count, heard_sum, nb_mask, nb_dist, nb_est, nb_sig = tables
@@ -187,9 +189,11 @@ def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg):
                     rk = lj[e0] - base
                     s = li[e0]
                 if uniform:
-                    if not u[e] < p_heard:
-                        continue
-                elif not u[e] < _p_message(prm, ld[e0] * 1000.0, deg[s]):
+                    ok = u[e] < p_heard
+                else:
+                    ok = u[e] < _p_message(prm, ld[e0] * 1000.0, deg[s])
+                got[e] = ok
+                if not ok:
                     continue
                 sk = s - base
                 heard_count[b, rk] += 1
@@ -228,7 +232,7 @@ def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg):
 
 
 @njit(cache=True)
-def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables, deg):
+def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables, deg, got):
     """Deliver messages over links ``(li, lj, ld)`` (flat indices ``b * N + k`` over the
     swarms of the ``(M, N)`` arrays, sorted) and fill ``tables`` (:class:`Tables`) in place,
     as :func:`deliver_numpy`.
@@ -238,21 +242,22 @@ def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables, deg):
     ``max(1000 d + g[e] noise_mm, min_mm)``. Each receiver's table lists its K nearest by
     that distance, ties in message order (numpy's stable lexsort). ``prm`` and ``tables``
     may be plain tuples (cheaper to call: :func:`kilo_env.backend.plain`). ``deg``:
-    :func:`sender_degrees` (read by the crowded radio only)."""
+    :func:`sender_degrees` (read by the crowded radio only). ``got`` (``2 L`` bools) receives
+    which messages got through."""
     m_sw = tables[0].shape[0]
     offs = swarm_offsets(li, m_sw, tables[0].shape[1])
-    _deliver_swarms(0, m_sw, offs, li, lj, ld, u, g, prm, est, sig, tables, deg)
+    _deliver_swarms(0, m_sw, offs, li, lj, ld, u, g, prm, est, sig, tables, deg, got)
 
 
 @njit(cache=True, nogil=True)
-def deliver_chunk(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg):
+def deliver_chunk(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg, got):
     """Swarms ``lo .. hi - 1`` of :func:`deliver_kernel`, without the GIL."""
-    _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg)
+    _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, deg, got)
 
 
-def deliver_parallel(li, lj, ld, u, g, prm, est, sig, tables, deg, chunks: int) -> None:
+def deliver_parallel(li, lj, ld, u, g, prm, est, sig, tables, deg, got, chunks: int) -> None:
     """:func:`deliver_kernel` with the swarms split into ``chunks`` run on threads."""
     m_sw, n = tables[0].shape
     offs = swarm_offsets(li, m_sw, n)
     run_chunks(deliver_chunk, m_sw, chunks, offs, li, lj, ld, u, g, prm, est, sig, tables,
-               deg)
+               deg, got)

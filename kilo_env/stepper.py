@@ -41,13 +41,14 @@ class StepParams(NamedTuple):
 
 
 class StepState(NamedTuple):
-    """The arrays of one step: read, written in place (pos, signal, last_action, links_pos)."""
+    """The arrays of one step: read, written in place (pos, signal, last_action, links_pos,
+    the inbox)."""
 
     actions: np.ndarray  # (B, N, 3) int64
     estimate: np.ndarray
     light: np.ndarray
-    heard_count: np.ndarray
-    heard_sum: np.ndarray
+    inbox_count: np.ndarray  # (B, N): kilo_env.inbox, emptied by every rule but HOLD
+    inbox_total: np.ndarray
     sample_count: np.ndarray
     pos: np.ndarray
     heading: np.ndarray
@@ -95,9 +96,12 @@ def _step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, stats, link_c
     pos = st.pos
     n = pos.shape[1]
     for s in range(lo, hi):
-        update_swarm(s, prm.estimate, st.actions, st.estimate, st.light, st.heard_count,
-                     st.heard_sum, st.sample_count, new_est, new_cnt)
+        update_swarm(s, prm.estimate, st.actions, st.estimate, st.light, st.inbox_count,
+                     st.inbox_total, st.sample_count, new_est, new_cnt)
         for k in range(n):
+            if st.actions[s, k, 1] != 0:  # every rule but HOLD ends the update window
+                st.inbox_count[s, k] = 0
+                st.inbox_total[s, k] = 0.0
             st.signal[s, k] = st.actions[s, k, 2]
             for q in range(3):
                 st.last_action[s, k, q] = st.actions[s, k, q]

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from kilo_env.inbox import MAX_SENDERS
 from kilo_env.observation import DIST_MAX, NEIGHBOUR_SLOTS, OWN_SLOTS, ObservationLayout
 from kilo_env.payload import ESTIMATE_Q_MAX, ESTIMATE_SCALE, LIGHT_MAX
 
@@ -66,8 +67,9 @@ authors' firmware decides every 32 ticks)."""
 DRAWS = 3
 """16-bit uniforms per robot and control step (walk, turn side, distance slot)."""
 DRAW_SCALE = 65536
-NB_CAP = 12
-"""Senders the firmware counts per control step (the env counts every neighbour heard)."""
+NB_CAP = MAX_SENDERS
+"""Senders the firmware's tables hold: the env's inbox limit (:data:`kilo_env.inbox.MAX_SENDERS`),
+the one place it is written."""
 
 
 @dataclass(frozen=True)
