@@ -29,7 +29,10 @@ def random_walk(u: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class CBPTParams:
     """Consensus-based phototaxis [paper; FW]. Light quantities in sensor units, durations in
-    seconds, converted to control steps of ``dt_s`` by :func:`kilo_env.timing.steps_of`."""
+    seconds, converted to control steps of ``dt_s`` by :func:`kilo_env.timing.steps_of`
+    (nearest whole step, so a time constant is the same at every ``dt_s`` down to the step's
+    grain). Defaults: the authors' firmware [FW]; ``PaperParams(variant="text")`` gives the
+    paper's text."""
 
     stop_band: float = 50.0
     """Stop and stay while ``|s - ref| <`` this [FW: 50]."""
@@ -37,16 +40,28 @@ class CBPTParams:
     """The light "really changed" when ``|s - s_last| >`` this [FW: 20]."""
     turn_s: float = 2.0
     """Length of every turn [s] [FW: ~2 s]."""
-    forward_after_turn_s: float = 0.2
+    forward_after_turn_s: float = 0.45
     """Forward motion that follows the turn made because the error rose ("turn right, then go
-    forward") [s] [FW: one forward burst of 200 ms]; at least one step."""
-    lost_s: float = 8.0
-    """Unchanged-light forward motion before a random turn [s] [FW: 40 unchanged steps, each
-    a forward burst of 200 ms]."""
+    forward") [s] [FW: a 50 ms and a 400 ms wait with the motors forward]."""
+    lost_s: float = 12.3
+    """Unchanged-light forward motion before a random turn [s] [FW: 41 unchanged decisions of
+    ~0.3 s each]."""
     p_turn_right: float = 180.0 / 256.0
     """Probability that the random turn goes right (else left) [FW: byte draw < 180]."""
+    decision_period_s: float = 0.3
+    """Time between two decisions while moving forward [s] [FW: a 100 ms and a 200 ms wait
+    per pass of the phototaxis loop]; at least one control step."""
+    stop_hold_s: float = 2.6
+    """How long a robot inside the stop band stays stopped before it decides again [s]
+    [FW: 2.6 s of waits]; at least one control step."""
+    rise_tolerance: float = 1.0
+    """A changed light turns the robot only if the error rose by more than this [sensor
+    units] [FW: 1]; a smaller rise goes forward."""
+    unchanged_resets: bool = False
+    """Whether a light change restarts the unchanged count [FW: no, only the random turn
+    does; the paper's text: yes]."""
     dt_s: float = 1.0
-    """The env's control step [s]: one CBPT decision per step."""
+    """The env's control step [s]."""
 
     def __post_init__(self) -> None:
         number_at_least("stop_band", self.stop_band, 0)
@@ -55,6 +70,11 @@ class CBPTParams:
         number_at_least("forward_after_turn_s", self.forward_after_turn_s, 0)
         number_above("lost_s", self.lost_s, 0)
         number_in("p_turn_right", self.p_turn_right, 0.0, 1.0)
+        number_above("decision_period_s", self.decision_period_s, 0)
+        number_above("stop_hold_s", self.stop_hold_s, 0)
+        number_at_least("rise_tolerance", self.rise_tolerance, 0)
+        if not isinstance(self.unchanged_resets, bool | np.bool_):
+            raise ValueError(f"unchanged_resets must be a bool, got {self.unchanged_resets!r}")
         number_above("dt_s", self.dt_s, 0)
 
     @property
@@ -64,33 +84,41 @@ class CBPTParams:
 
     @property
     def forward_after_turn_steps(self) -> int:
-        """Forward control steps after the turn made because the error rose."""
-        return steps_of(self.forward_after_turn_s, self.dt_s,
-                        minimum=1 if self.forward_after_turn_s > 0 else 0)
+        """Forward control steps after the turn made because the error rose (nearest; may be
+        0 when the step is longer than twice the time)."""
+        return steps_of(self.forward_after_turn_s, self.dt_s, minimum=0)
 
     @property
-    def lost_steps(self) -> int:
-        """Unchanged-light forward control steps before a random turn."""
-        return steps_of(self.lost_s, self.dt_s)
+    def decision_steps(self) -> int:
+        """Control steps of forward motion between two decisions."""
+        return steps_of(self.decision_period_s, self.dt_s)
+
+    @property
+    def stop_steps(self) -> int:
+        """Control steps a robot in the stop band stays stopped before it decides again."""
+        return steps_of(self.stop_hold_s, self.dt_s)
 
 
 class CBPT:
     """Per-robot CBPT state machine for ``n`` robots (only the robots passed as ``active``
     advance).
 
-    Each active step, for a robot with light ``s`` and reference ``ref`` (its estimate):
+    A decision, for a robot with light ``s`` and reference ``ref`` (its estimate), makes a
+    plan of at most two motions, each for a number of control steps; the robot follows it and
+    decides again when it ends:
 
-    1. if a turn is under way it continues (then the forward steps that follow it);
-    2. else if ``e = |s - ref| < stop_band``: STOP;
-    3. else if ``|s - s_last| > change_threshold``: remember ``s``; FORWARD if ``e`` fell
-       below the last remembered error, else RIGHT for ``turn_s`` then FORWARD for
-       ``forward_after_turn_s``; remember ``e``; the unchanged count restarts;
-    4. else FORWARD and count; after ``lost_s`` of such steps, a random turn (RIGHT with
-       ``p_turn_right`` else LEFT) for ``turn_s``, and the count restarts.
+    1. ``e = |s - ref| < stop_band``: STOP for ``stop_hold_s``;
+    2. else if ``|s - s_last| > change_threshold``: remember ``s``; RIGHT for ``turn_s`` then
+       FORWARD for ``forward_after_turn_s`` if ``e`` rose by more than ``rise_tolerance``
+       over the last remembered error, else FORWARD for ``decision_period_s``; remember
+       ``e`` (and with ``unchanged_resets`` restart the unchanged time);
+    3. else FORWARD for ``decision_period_s``, adding it to the unchanged time; once that
+       reaches ``lost_s``, a random turn (RIGHT with ``p_turn_right`` else LEFT) for
+       ``turn_s`` follows, and the unchanged time restarts.
 
-    (Durations in seconds, as control steps of ``params.dt_s``: one decision per step.)
-
-    A robot's first active step after :meth:`start` remembers its current ``s`` and ``e``.
+    Every duration is in seconds (:class:`CBPTParams`), so the behaviour is the same at every
+    ``dt_s`` down to the step's grain. A robot's first active step after :meth:`start`
+    remembers its current ``s`` and ``e``.
     """
 
     def __init__(self, params: CBPTParams, n: int):
@@ -98,21 +126,24 @@ class CBPT:
         self.n = n
         self._turn_steps = params.turn_steps
         self._forward_steps = params.forward_after_turn_steps
-        self._lost_steps = params.lost_steps
+        self._decision_steps = params.decision_steps
+        self._stop_steps = params.stop_steps
         self.fresh = np.ones(n, dtype=bool)
         self.s_last = np.zeros(n)
         self.e_last = np.zeros(n)
-        self.unchanged = np.zeros(n, dtype=np.int64)
-        self.turn_left = np.zeros(n, dtype=np.int64)
-        self.turn_motion = np.full(n, int(Motion.RIGHT), dtype=np.int64)
-        self.forward_left = np.zeros(n, dtype=np.int64)
+        self.unchanged_s = np.zeros(n)
+        # the plan: motion a for a_left steps, then motion b for b_left steps
+        self.a_motion = np.zeros(n, dtype=np.int64)
+        self.a_left = np.zeros(n, dtype=np.int64)
+        self.b_motion = np.zeros(n, dtype=np.int64)
+        self.b_left = np.zeros(n, dtype=np.int64)
 
     def start(self, robots: np.ndarray) -> None:
         """(Re)start CBPT for the robots in the bool mask ``robots`` (state cleared)."""
         self.fresh[robots] = True
-        self.unchanged[robots] = 0
-        self.turn_left[robots] = 0
-        self.forward_left[robots] = 0
+        self.unchanged_s[robots] = 0.0
+        self.a_left[robots] = 0
+        self.b_left[robots] = 0
 
     def step(self, active: np.ndarray, s: np.ndarray, ref: np.ndarray,
              u_turn: np.ndarray) -> np.ndarray:
@@ -125,41 +156,38 @@ class CBPT:
         self.e_last[init] = e[init]
         self.fresh[init] = False
 
-        motion = np.full(self.n, int(Motion.STOP), dtype=np.int64)
-        turning = active & (self.turn_left > 0)
-        motion[turning] = self.turn_motion[turning]
-        self.turn_left[turning] -= 1
-        forward_tail = active & ~turning & (self.forward_left > 0)
-        motion[forward_tail] = Motion.FORWARD
-        self.forward_left[forward_tail] -= 1
-
-        free = active & ~turning & ~forward_tail
-        in_band = free & (e < p.stop_band)
-        # motion already STOP for in_band robots
-        decide = free & ~in_band
-        changed = decide & (np.abs(s - self.s_last) > p.change_threshold)
-        better = changed & (e < self.e_last)
-        worse = changed & ~better
-        motion[better] = Motion.FORWARD
-        motion[worse] = Motion.RIGHT
-        self._begin_turn(worse, Motion.RIGHT, self._forward_steps)
+        decide = active & (self.a_left <= 0) & (self.b_left <= 0)
+        in_band = decide & (e < p.stop_band)
+        self._plan(in_band, Motion.STOP, self._stop_steps)
+        moving = decide & ~in_band
+        changed = moving & (np.abs(s - self.s_last) > p.change_threshold)
+        worse = changed & (e > self.e_last + p.rise_tolerance)
+        self._plan(worse, Motion.RIGHT, self._turn_steps, Motion.FORWARD, self._forward_steps)
         self.s_last[changed] = s[changed]
         self.e_last[changed] = e[changed]
-        self.unchanged[changed] = 0
-
-        same = decide & ~changed
-        lost = same & (self.unchanged >= self._lost_steps)
-        walk_on = same & ~lost
-        motion[walk_on] = Motion.FORWARD
-        self.unchanged[walk_on] += 1
+        if p.unchanged_resets:
+            self.unchanged_s[changed] = 0.0
+        ahead = moving & ~worse
+        same = moving & ~changed
+        self.unchanged_s[same] += self._decision_steps * p.dt_s
+        lost = same & (self.unchanged_s >= p.lost_s - 1e-9)
         side = np.where(u_turn < p.p_turn_right, Motion.RIGHT, Motion.LEFT).astype(np.int64)
-        motion[lost] = side[lost]
-        self._begin_turn(lost, side, 0)
-        self.unchanged[lost] = 0
+        self._plan(ahead, Motion.FORWARD, self._decision_steps, side, self._turn_steps * lost)
+        self.unchanged_s[lost] = 0.0
+
+        motion = np.full(self.n, int(Motion.STOP), dtype=np.int64)
+        first = active & (self.a_left > 0)
+        motion[first] = self.a_motion[first]
+        self.a_left[first] -= 1
+        second = active & ~first & (self.b_left > 0)
+        motion[second] = self.b_motion[second]
+        self.b_left[second] -= 1
         return motion
 
-    def _begin_turn(self, robots: np.ndarray, motion, forward_steps: int) -> None:
-        """The current step is the first of the turn's steps."""
-        self.turn_left[robots] = self._turn_steps - 1
-        self.turn_motion[robots] = np.broadcast_to(motion, (self.n,))[robots]
-        self.forward_left[robots] = forward_steps
+    def _plan(self, robots: np.ndarray, a, a_steps, b=Motion.STOP, b_steps=0) -> None:
+        """Plan motion ``a`` for ``a_steps`` then ``b`` for ``b_steps`` (scalars or arrays)."""
+        n = self.n
+        self.a_motion[robots] = np.broadcast_to(np.asarray(a, np.int64), (n,))[robots]
+        self.a_left[robots] = np.broadcast_to(np.asarray(a_steps, np.int64), (n,))[robots]
+        self.b_motion[robots] = np.broadcast_to(np.asarray(b, np.int64), (n,))[robots]
+        self.b_left[robots] = np.broadcast_to(np.asarray(b_steps, np.int64), (n,))[robots]
