@@ -7,14 +7,15 @@ import pytest
 
 from kilo_env.actions import Motion, Update
 from kilo_env.baselines import PaperController, PaperParams, Phase, Signal
-from kilo_env.baselines.motion import CBPT, CBPTParams
+from kilo_env.baselines.motion import CBPT
 
 M, U, S = 0, 1, 2  # action columns
 D, W, SH = int(Signal.DISPERSING), int(Signal.WAITING), int(Signal.SHARING)
 
 
-def controller(n: int, seed: int = 0, **params) -> PaperController:
-    c = PaperController(PaperParams(**params))
+def controller(n: int, seed: int = 0, variant: str = "text", **params) -> PaperController:
+    """The rules of the paper's text unless ``variant="firmware"`` (the default controller)."""
+    c = PaperController(PaperParams(variant=variant, **params))
     c.reset(seed, n)
     return c
 
@@ -122,7 +123,7 @@ def test_consensus_schedule(obs_builder, weights):
     updates, phases = [], []
     for _ in range(20 + 124 + 10):
         a = c.act(obs)
-        assert (a == a[0]).all()  # identical rows -> identical actions
+        assert (a[:, U:] == a[0, U:]).all()  # identical rows -> identical updates and signals
         assert (a[:, M] == Motion.STOP).all() or phases[-1] == Phase.PHOTOTAXIS
         updates.append(int(a[0, U]))
         phases.append(int(c.phase[0]))
@@ -135,7 +136,7 @@ def test_consensus_schedule(obs_builder, weights):
     if weights == "paper":
         assert set(iterations) == {Update.EQ1}
     else:
-        assert iterations == [Update.FIRMWARE_MIX] * 20 + [Update.NEIGHBOURS] * 80
+        assert iterations == [Update.FIRMWARE_MIX] * 19 + [Update.NEIGHBOURS] * 81
     assert phases[143] == Phase.PHOTOTAXIS and phases[142] == Phase.CONSENSUS
     photo = updates[144:]
     assert set(photo) == {Update.NEIGHBOURS, Update.HOLD}
@@ -209,15 +210,22 @@ def test_cbpt_error_fell_goes_forward(obs_builder):
 
 
 @pytest.mark.parametrize("dt_s", [1.0, 0.5, 0.1])
-def test_cbpt_random_turn_after_8_s_unchanged_whatever_the_step(dt_s):
-    """The firmware's 40 unchanged 200 ms bursts: 8 s of unchanged forward motion, then a
-    ~2 s turn, at any control step."""
+@pytest.mark.parametrize("variant", ["text", "firmware"])
+def test_cbpt_random_turn_after_the_lost_time_whatever_the_step(dt_s, variant):
+    """Text: 8 s of unchanged forward motion (40 bursts of 200 ms), then a ~2 s turn;
+    firmware: 41 unchanged decisions of ~0.3 s (12.3 s, on the grain of the step's
+    decisions), then the turn. The same times at every control step."""
     n = 4000
-    cbpt = CBPT(CBPTParams(dt_s=dt_s), n)
+    cb = PaperParams(variant=variant, dt_s=dt_s).cbpt()
+    cbpt = CBPT(cb, n)
     rng = np.random.default_rng(0)
     everyone = np.ones(n, dtype=bool)
     s, ref = np.full(n, 700.0), np.full(n, 500.0)
-    for _ in range(round(8.0 / dt_s)):  # the first step also remembers s
+    per_decision_s = cb.decision_steps * dt_s
+    forward_steps = int(np.ceil(cb.lost_s / per_decision_s - 1e-9)) * cb.decision_steps
+    forward_s = forward_steps * dt_s
+    assert abs(forward_s - cb.lost_s) <= per_decision_s  # the lost time, in seconds
+    for _ in range(forward_steps):  # the first step also remembers s
         m = cbpt.step(everyone, s, ref, rng.random(n))
         assert (m == Motion.FORWARD).all()
     turn = [cbpt.step(everyone, s, ref, rng.random(n)) for _ in range(round(2.0 / dt_s))]
@@ -227,6 +235,21 @@ def test_cbpt_random_turn_after_8_s_unchanged_whatever_the_step(dt_s):
         np.testing.assert_array_equal(m, turn[0])  # one 2 s turn
     assert (after == Motion.FORWARD).all()  # count restarted
     assert abs((turn[0] == Motion.RIGHT).mean() - 180 / 256) < 0.03
+
+
+def test_firmware_cbpt_keeps_counting_across_light_changes():
+    """The firmware's unchanged count is reset only by the random turn, not by a change."""
+    n = 10
+    everyone = np.ones(n, dtype=bool)
+    ref = np.full(n, 500.0)
+    for variant, resets in (("firmware", False), ("text", True)):
+        cbpt = CBPT(PaperParams(variant=variant).cbpt(), n)
+        cbpt.step(everyone, np.full(n, 700.0), ref, np.zeros(n))
+        cbpt.step(everyone, np.full(n, 700.0), ref, np.zeros(n))
+        before = cbpt.unchanged_s.copy()
+        cbpt.step(everyone, np.full(n, 650.0), ref, np.zeros(n))  # a change, error fell
+        assert (before > 0).all()
+        assert (cbpt.unchanged_s == 0).all() == resets
 
 
 def test_phototaxis_holds_estimate_next_to_non_sharing_neighbour(obs_builder):
@@ -246,17 +269,28 @@ def test_params_validation():
                 {"init_samples": 0}, {"turn_s": 0}, {"p_turn_right": 1.5},
                 {"consensus_period_s": 0.0}, {"lost_s": -2.5}, {"r_comm_mm": float("nan")},
                 {"walk_period_s": 0.0}, {"sample_period_s": float("inf")},
-                {"forward_after_turn_s": -0.2}, {"dt_s": 0.0}):
+                {"forward_after_turn_s": -0.2}, {"dt_s": 0.0}, {"variant": "robot"},
+                {"init_pause_s": -1.0}, {"decision_period_s": 0.0}, {"reentry_restarts": 1},
+                {"unchanged_resets": "no"}, {"rise_tolerance": -1.0}):
         with pytest.raises(ValueError):
             PaperParams(**bad)
     p = PaperParams()
+    assert p.variant == "firmware"
     assert (p.threshold_mm, p.init_samples, p.consensus_iterations, p.stop_band,
-            p.change_threshold, p.turn_s, p.lost_s) == (60.0, 20, 100, 50.0, 20.0, 2.0, 8.0)
-    cb = p.cbpt()  # at dt_s = 1: a 2-step turn, 1 forward step, lost after 8 steps
-    assert (cb.turn_steps, cb.forward_after_turn_steps, cb.lost_steps) == (2, 1, 8)
+            p.change_threshold, p.turn_s, p.lost_s) == (60.0, 20, 100, 50.0, 20.0, 2.0, 12.3)
+    assert (p.distance_rule, p.weights, p.firmware_mix_iterations) == ("last", "firmware", 19)
+    assert p.reentry_restarts and p.phototaxis_pauses and not p.unchanged_resets
+    cb = p.cbpt()  # at dt_s = 1: 2-step turns, no forward step after (0.45 s), 3-step stops
+    assert (cb.turn_steps, cb.forward_after_turn_steps, cb.decision_steps,
+            cb.stop_steps) == (2, 0, 1, 3)
     cb = PaperParams(dt_s=0.1).cbpt()  # the same times at dt_s = 0.1
-    assert (cb.turn_steps, cb.forward_after_turn_steps, cb.lost_steps) == (20, 2, 80)
-    assert p.p_turn_right == 180 / 256 and p.distance_rule == "nearest" and p.weights == "paper"
+    assert (cb.turn_steps, cb.forward_after_turn_steps, cb.decision_steps,
+            cb.stop_steps) == (20, 5, 3, 26)
+    t = PaperParams(variant="text")
+    assert (t.distance_rule, t.weights, t.lost_s, t.sample_period_s) == ("nearest", "paper",
+                                                                         8.0, 1.0)
+    assert PaperParams(variant="text", distance_rule="last").distance_rule == "last"
+    assert p.p_turn_right == 180 / 256
     with pytest.raises(ValueError):
         PaperController(layout="not a layout")
 
@@ -265,3 +299,60 @@ def test_wrong_observation_shape_is_an_error(obs_builder):
     c = controller(3)
     with pytest.raises(ValueError, match="shape"):
         c.act(obs_builder([far_sharing()] * 2))
+
+
+# ---------------------------------------------------------------- the firmware variant
+def test_firmware_samples_back_to_back_then_pauses(obs_builder):
+    for dt_s, sampling_steps in ((1.0, 1), (0.25, 4)):
+        c = controller(2, variant="firmware", dt_s=dt_s)
+        obs = obs_builder([far_sharing()] * 2)
+        c.act(obs)  # DISPERSING -> WAITING
+        while True:  # consensus starts at the next dispersion decision (once a second)
+            a = c.act(obs)
+            if c.phase[0] != Phase.WAITING:
+                break
+        updates = [int(a[0, U])] + [int(c.act(obs)[0, U]) for _ in range(sampling_steps + 12)]
+        assert updates[:sampling_steps] == [Update.SAMPLE_RESTART] + [Update.SAMPLE_MEAN] * (
+            sampling_steps - 1)  # 20 samples 50 ms apart: 1 s of sensing
+        first = next(i for i, u in enumerate(updates) if u == Update.FIRMWARE_MIX)
+        pause_s = (first - sampling_steps + 1) * dt_s
+        assert 1.6 <= pause_s < 1.6 + dt_s  # the first iteration 1.6 s after the samples
+
+
+@pytest.mark.parametrize("variant", ["firmware", "text"])
+def test_reentry_restarts_consensus_in_the_firmware(obs_builder, variant):
+    c = controller(1, variant=variant)
+    far = obs_builder([far_sharing()])
+    for _ in range(40):
+        c.act(far)
+    assert c.phase[0] == Phase.CONSENSUS and c.iterations[0] > 5
+    disp = obs_builder([{"neighbours": [(80.0, 500.0, D)]}])
+    c.act(disp)
+    assert c.phase[0] == Phase.WAITING and c.reentries[0] == 1
+    a = c.act(far)
+    if variant == "firmware":  # measures afresh
+        assert c.iterations[0] == 0 and a[0, U] == Update.SAMPLE_RESTART
+    else:  # resumes
+        assert c.iterations[0] > 5 and a[0, U] != Update.SAMPLE_RESTART
+
+
+@pytest.mark.parametrize("variant", ["firmware", "text"])
+def test_a_dispersing_neighbour_interrupts_phototaxis_only_in_the_firmware(obs_builder,
+                                                                           variant):
+    c = controller(1, variant=variant)
+    to_phototaxis(c, obs_builder, 1)
+    c.act(obs_builder([{"light": 600.0, "neighbours": [(80.0, 500.0, D)]}]))
+    assert (c.phase[0] == Phase.WAITING) == (variant == "firmware")
+
+
+def test_firmware_dispersion_only_freezes_in_consensus(obs_builder):
+    c = controller(1, variant="firmware", dispersion_only=True)
+    far = obs_builder([far_sharing()])
+    for _ in range(200):
+        a = c.act(far)
+        assert a[0, M] == Motion.STOP
+    assert c.phase[0] == Phase.CONSENSUS and c.iterations[0] == 0 and a[0, U] == Update.HOLD
+    t = controller(1, variant="text", dispersion_only=True)
+    for _ in range(200):
+        t.act(far)
+    assert t.phase[0] == Phase.WAITING  # the text's rule: never starts consensus
