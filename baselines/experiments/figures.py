@@ -37,6 +37,7 @@ from kilo_env.baselines.experiments.sweep import (
     seed_arg,
     sweep_options,
 )
+from kilo_env.baselines.paper import VARIANTS
 from kilo_env.checks import is_int
 from kilo_env.fields import ROI_HALF_WIDTH_M, make_field
 
@@ -138,6 +139,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="run seed; episode k of every condition is seeded from it "
                         "(default 0)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--variant", choices=VARIANTS, default="firmware",
+                        help="the paper controller's variant: what the robots ran (firmware, "
+                        "the default) or the paper's text (docs/FIDELITY.md)")
     parser.add_argument("--sensitivity", action="store_true",
                         help="instead of the figures: the sensitivity study of Fig. 3c and "
                         "Fig. 5 to the model choices (sensitivity.csv/.json/.png; 5 runs per "
@@ -217,13 +221,15 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     from tqdm import tqdm
 
-    runner = ex.ExperimentRunner(seed, **sweep.kwargs())
+    variant = getattr(args, "variant", "firmware")
+    runner = ex.ExperimentRunner(seed, variant=variant, **sweep.kwargs())
     tasks = _planned_tasks(runner, config, figures)
     total = sum(ex.task_weight(t) for t in tasks)
     bar = tqdm(total=total, desc="simulate", unit="episode", file=sys.stderr,
                disable=bool(getattr(args, "no_progress", False)), dynamic_ncols=True)
     runner.on_episode = bar.update
     summary: dict[str, Any] = {"preset": config.name, "seed": seed, "figures": list(figures),
+                               "variant": variant,
                                "config": _jsonable(asdict(config)), "wall_time_s": {},
                                "key_numbers": {}}
     written: list[Path] = []
@@ -443,8 +449,10 @@ def _figure3(runner, c: FigureConfig, out: Path):
     axes = fig.subplots(1, 4)
     colors = mpl.colormaps["viridis"](np.linspace(0.0, 0.85, len(c.fig3_sizes)))
     numbers: dict[str, Any] = {}
+    main, other = runner.variant, ex.other_variant(runner.variant)
+    main_rule, other_rule = ex.variant_rule(main), ex.variant_rule(other)
     for n, color in zip(c.fig3_sizes, colors, strict=True):
-        sel = _select(rows, condition="dispersion", distance_rule="nearest", n_robots=n)
+        sel = _select(rows, condition="dispersion", distance_rule=main_rule, n_robots=n)
         t, cov = _matrix(sel, "coverage_area_m2")
         _, deg = _matrix(sel, "mean_degree")
         _, giant = _matrix(sel, "giant_component")
@@ -460,14 +468,14 @@ def _figure3(runner, c: FigureConfig, out: Path):
     n_max = max(c.fig3_sizes)
     for cond, rule, color, ls, label in (
             ("diffusion", "", "tab:orange", "-", f"diffusion N={n_max}"),
-            ("dispersion", "last", "tab:red", "--", f"last-message rule N={n_max}")):
+            ("dispersion", other_rule, "tab:red", "--", f"{other} variant N={n_max}")):
         sel = _select(rows, condition=cond, distance_rule=rule)
         t, giant = _matrix(sel, "giant_component")
         _, cov = _matrix(sel, "coverage_area_m2")
         _, deg = _matrix(sel, "mean_degree")
         _, comps = _matrix(sel, "n_components")
         _mean_and_runs(axes[2], t, giant, color, label, ls=ls, alpha=0.12)
-        numbers["diffusion" if cond == "diffusion" else f"N{n_max}_last_rule"] = (
+        numbers["diffusion" if cond == "diffusion" else f"N{n_max}_{other}_variant"] = (
             _fig3_numbers(t, cov, deg, giant, comps))
     _panel_label(axes[0], "a")
     axes[0].set(xlabel="time [s]", ylabel="covered area [m$^2$]")
@@ -479,7 +487,7 @@ def _figure3(runner, c: FigureConfig, out: Path):
     _panel_label(axes[3], "d")
     axes[3].set(xlabel="mean node degree", ylabel="covered area [m$^2$]")
     axes[3].set_title("coverage vs connectivity (dot: end)", fontsize=9)
-    axes[2].set_title("colours as in a): paper's nearest-neighbour rule", fontsize=9)
+    axes[2].set_title(f"colours as in a): the {main} variant", fontsize=9)
     for ax in axes:
         ax.grid(alpha=0.3, lw=0.4)
     axes[0].legend(fontsize=8)
@@ -487,8 +495,9 @@ def _figure3(runner, c: FigureConfig, out: Path):
     fig.suptitle(f"Fig. 3 - dispersion only ({c.fig3_runs} runs per size; link < 10 cm, "
                  f"coverage disks 5 cm)", fontsize=11)
     files.append(_save(fig, out / "fig3_dispersion.png"))
-    for key, cond, rule in (("nearest_rule", "dispersion", "nearest"),
-                            ("last_rule", "dispersion", "last"), ("diffusion", "diffusion", "")):
+    for key, cond, rule in ((f"{main}_variant", "dispersion", main_rule),
+                            (f"{other}_variant", "dispersion", other_rule),
+                            ("diffusion", "diffusion", "")):
         sel = [f for f in finals if f["condition"] == cond and f["distance_rule"] == rule
                and f["n_robots"] == n_max]
         numbers[f"final_network_N{n_max}_{key}"] = {

@@ -36,6 +36,7 @@ from kilo_env.baselines.experiments.sweep import (
     run_task,
     run_tasks,
 )
+from kilo_env.baselines.paper import VARIANT_DEFAULTS, VARIANTS
 from kilo_env.baselines.policy import episode_seed
 from kilo_env.checks import is_int
 from kilo_env.config import SwarmConfig
@@ -78,7 +79,7 @@ ROBOTS_PER_BATCH = 25_000
 """Fig. 4: most robots simulated at once (Monte Carlo runs are split into chunks)."""
 
 # condition ids (the ``c`` of the episode index)
-_DIFFUSION, _LAST_RULE = 900, 901
+_DIFFUSION, _OTHER_VARIANT = 900, 901
 _COLLECTIVE_RADIAL = 0
 _RAMP = 0
 
@@ -109,9 +110,14 @@ class ExperimentRunner:
 
     def __init__(self, seed: int = 0, on_episode: Callable[[int], None] | None = None,
                  workers: int | None = 1, backend: str = "process",
-                 address: str | None = None, cache_dir: Any = None):
+                 address: str | None = None, cache_dir: Any = None,
+                 variant: str = "firmware"):
         if not is_int(seed):
             raise ValueError(f"seed must be an integer, got {seed!r}")
+        if variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+        self.variant = variant
+        """The paper controller's variant of every ``"paper"`` episode (PaperParams.variant)."""
         self.seed = int(seed)
         self.on_episode = on_episode
         self.workers = workers
@@ -129,6 +135,9 @@ class ExperimentRunner:
         ``field``, recorded every ``record_every`` steps (and the radial distribution if
         ``radial``)."""
         policy_kwargs = dict(sorted((paper or {}).items()))
+        if policy == "paper":
+            policy_kwargs.setdefault("variant", self.variant)
+            policy_kwargs = dict(sorted(policy_kwargs.items()))
         if t_sw is not None:
             policy_kwargs["t_sw"] = t_sw
         return EpisodeTask(policy, {"n_robots": n_robots, "field": field, "max_cycles": steps},
@@ -186,18 +195,29 @@ FIG3_KEYS = ("time_s", "coverage_area_m2", "mean_degree", "giant_component", "n_
              "robots_lost", "robots_in_roi", "n_dispersing", "n_waiting")
 
 
+def other_variant(variant: str) -> str:
+    """The paper controller's other variant (Fig. 3 shows both for the largest swarm)."""
+    return VARIANTS[1 - VARIANTS.index(variant)]
+
+
+def variant_rule(variant: str) -> str:
+    """The dispersion distance rule of a variant (Fig. 3's ``distance_rule`` label)."""
+    return VARIANT_DEFAULTS[variant]["distance_rule"]
+
+
 def fig3_plan(runner: ExperimentRunner, sizes: Sequence[int], runs: int, steps: int,
               record_every: int = 2) -> list[tuple[dict[str, Any], EpisodeTask]]:
-    """(labels, spec) of every Fig. 3 episode: the paper's dispersion (nearest-neighbour rule)
-    for every size, diffusion for the largest size, and the firmware's last-message rule for
-    the largest size."""
+    """(labels, spec) of every Fig. 3 episode: dispersion with the runner's variant of the
+    paper controller for every size, diffusion for the largest size, and the other variant
+    for the largest size (labelled with each variant's distance rule)."""
     plan = []
     n_max = max(sizes)
+    main, other = runner.variant, other_variant(runner.variant)
     for n in sizes:
         for k in range(runs):
             spec = runner.spec(3, n, k, policy="paper", n_robots=n, field="radial", steps=steps,
                                record_every=record_every, paper={"dispersion_only": True})
-            plan.append(({"condition": "dispersion", "distance_rule": "nearest",
+            plan.append(({"condition": "dispersion", "distance_rule": variant_rule(main),
                           "n_robots": n, "run": k}, spec))
     for k in range(runs):
         spec = runner.spec(3, _DIFFUSION, k, policy="diffusion", n_robots=n_max,
@@ -205,11 +225,11 @@ def fig3_plan(runner: ExperimentRunner, sizes: Sequence[int], runs: int, steps: 
         plan.append(({"condition": "diffusion", "distance_rule": "", "n_robots": n_max,
                       "run": k}, spec))
     for k in range(runs):
-        spec = runner.spec(3, _LAST_RULE, k, policy="paper", n_robots=n_max, field="radial",
-                           steps=steps, record_every=record_every,
-                           paper={"dispersion_only": True, "distance_rule": "last"})
-        plan.append(({"condition": "dispersion", "distance_rule": "last", "n_robots": n_max,
-                      "run": k}, spec))
+        spec = runner.spec(3, _OTHER_VARIANT, k, policy="paper", n_robots=n_max,
+                           field="radial", steps=steps, record_every=record_every,
+                           paper={"dispersion_only": True, "variant": other})
+        plan.append(({"condition": "dispersion", "distance_rule": variant_rule(other),
+                      "n_robots": n_max, "run": k}, spec))
     return plan
 
 
