@@ -383,7 +383,7 @@ def _metrics_child(n: int, reps: int, queue) -> None:  # pragma: no cover - subp
     res["peak_rss_bytes"] = max(res["rss_before_bytes"], resource.getrusage(
         resource.RUSAGE_SELF).ru_maxrss * 1024)
     res["values"] = {k: m[k] for k in ("coverage_area_m2", "mean_degree", "giant_component",
-                                       "n_components", "lambda2", "robots_lost")}
+                                       "n_components", "lambda2", "robots_outside_giant")}
     queue.put(res)
 
 

@@ -1,8 +1,9 @@
 """The paper's metrics of one swarm of a :class:`SwarmSim`, from its true state.
 
 The network metrics link two robots closer than the radio range ``r_comm_m`` (the paper's
-10 cm by default): the same links as the robots' radio and the reward's ``lost`` term, so the
-three never disagree when the range changes.
+10 cm by default): the same links as the robots' radio and the reward's ``lost`` term (the
+fraction of robots outside the giant component, ``robots_outside_giant / N``), so the three
+never disagree when the range changes.
 
 No metric builds an N x N array: the network metrics and the coverage use the link list the
 simulation already has (``sim.links``, the pairs closer than ``r_comm_m``, found at the
@@ -10,11 +11,26 @@ current positions by every reset and step; the coverage only when the range is >
 coverage disks' diameter, else its own cell-list search). Cost O(N log N) time, O(N + links)
 memory.
 
-``time_to_consensus_s``: the first time from which the normalised precision error of the
-estimates has stayed below :data:`CONSENSUS_THRESHOLD` (the paper's 1e-4) up to now; inf
-while it is above (not reached; inf, unlike NaN, compares equal to itself). The
-:class:`kilo_env.task.Task` tracks it step by step (a snapshot of the state cannot know it);
-:func:`swarm_metrics` reports what it is given.
+Consensus, from the normalised precision error ``E_P / Var_ROI`` of the estimates (tracked
+step by step by :class:`kilo_env.task.Task`: a snapshot of the state cannot know them;
+:func:`swarm_metrics` reports what it is given; inf = not reached, unlike NaN equal to itself):
+
+* ``time_to_consensus_s``: the paper's time to consensus (its steady state, Fig. 4c, as the
+  project's Fig. 4 code computes it, :func:`kilo_env.metrics.time_to_consensus`): the first
+  time ``t_k`` from which every change ``|E_P(t_{k+1}) - E_P(t_k)| / Var`` over one control
+  step has stayed below :data:`CONSENSUS_THRESHOLD` (1e-4) up to now. A swarm split into
+  components whose estimates no longer move reaches it although they disagree.
+* ``time_precision_below_threshold_s``: the first time from which ``E_P / Var`` itself has
+  stayed below :data:`CONSENSUS_THRESHOLD` (a stricter test than the paper's: the whole
+  swarm agrees).
+
+What the paper's E_P mixes up, per link component (:func:`kilo_env.metrics.component_agreement`):
+``giant_precision_error[_norm]`` is E_P inside the giant component (about its own mean;
+``_norm``: / Var), ``components_disagreeing`` the components besides the giant whose mean
+estimate differs from the giant's by more than :data:`COMPONENT_GAP_THRESHOLD` on the
+normalised scale. ``robots_outside_giant`` counts the robots not in the giant component (the
+SPEC's "lost"; most sit in smaller components), ``robots_isolated`` those with no other robot
+within ``r_comm_m``.
 """
 
 from __future__ import annotations
@@ -23,6 +39,8 @@ import numpy as np
 
 from kilo_env.core import SwarmSim
 from kilo_env.metrics import (
+    component_agreement,
+    connected_component_labels,
     coverage_area,
     estimation_errors,
     network_metrics,
@@ -35,7 +53,15 @@ LINK_RANGE_M = 0.10
 """The paper's link rule for the camera-estimated network: closer than 10 cm (the default
 ``r_comm_m``; the metrics use the configured ``r_comm_m``)."""
 CONSENSUS_THRESHOLD = 1e-4
-"""Time to consensus: E_P / Var_ROI of the estimates below this [paper]."""
+"""The paper's consensus threshold delta on the normalised scale (/ Var_ROI): the change of
+E_P per control step below it is consensus (``time_to_consensus_s``) [paper, Fig. 4c]; E_P
+itself below it, ``time_precision_below_threshold_s``."""
+COMPONENT_GAP_THRESHOLD = CONSENSUS_THRESHOLD
+"""A component disagrees with the giant one when ``(mean_c - mean_giant)^2 / Var_ROI`` exceeds
+this: the same scale and value as the paper's consensus test, i.e. its mean is off the giant's
+by more than 1 % of the field's standard deviation over the ROI (~2 sensor units on the
+radial field), the RMS deviation E_P / Var < 1e-4 allows. A gap that large is not rounding:
+within a connected component the estimates converge far closer."""
 
 METRIC_KEYS = (
     "time_s",
@@ -59,8 +85,13 @@ METRIC_KEYS = (
     "n_components",
     "lambda2",
     "robots_in_roi",
-    "robots_lost",
+    "robots_outside_giant",
+    "robots_isolated",
+    "giant_precision_error",
+    "giant_precision_error_norm",
+    "components_disagreeing",
     "time_to_consensus_s",
+    "time_precision_below_threshold_s",
 )
 """Keys of :func:`swarm_metrics` for every field; fields with a camera mapping (radial: the
 radius, ramp: the distance to the diagonal) add ``coordinate_{trueness,precision,accuracy}_error``
@@ -68,9 +99,10 @@ radius, ramp: the distance to the diagonal) add ``coordinate_{trueness,precision
 
 
 def swarm_metrics(sim: SwarmSim, swarm: int = 0,
-                  time_to_consensus_s: float = float("inf")) -> dict[str, float]:
+                  time_to_consensus_s: float = float("inf"),
+                  time_precision_below_threshold_s: float = float("inf")) -> dict[str, float]:
     """All metrics of swarm ``swarm``. Errors are in sensor units^2 (``*_norm``: divided by the
-    field's variance over the ROI), coverage in m^2, counts as ints; ``time_to_consensus_s``
+    field's variance over the ROI), coverage in m^2, counts as ints; the two consensus times
     as tracked by the caller (see the module docstring)."""
     field = sim.fields[swarm]
     t = float(sim.time_s[swarm])
@@ -93,14 +125,22 @@ def swarm_metrics(sim: SwarmSim, swarm: int = 0,
     links = swarm_link_pairs(sim, swarm)
     cover_pairs = links if sim.config.r_comm_m >= 2.0 * COVER_RADIUS_M else None
     out["coverage_area_m2"] = float(coverage_area(pos, COVER_RADIUS_M, pairs=cover_pairs))
-    net = network_metrics(pos, float(sim.config.r_comm_m), pairs=links)
+    labels = connected_component_labels(links[0], links[1], sim.n_robots)
+    net = network_metrics(pos, float(sim.config.r_comm_m), pairs=links, labels=labels)
     out["mean_degree"] = float(net["mean_degree"])
     out["giant_component"] = int(net["giant_component"])
     out["n_components"] = int(net["n_components"])
     out["lambda2"] = float(net["lambda2"])
     out["robots_in_roi"] = int(robots_in_roi(pos, field.roi_half_width_m))
-    out["robots_lost"] = sim.n_robots - out["giant_component"]
+    out["robots_outside_giant"] = int(net["n_outside_giant"])
+    out["robots_isolated"] = int(net["n_isolated"])
+    gap_tol = float(np.sqrt(COMPONENT_GAP_THRESHOLD * var))
+    _, giant_ep, n_dis = component_agreement(est, labels, gap_tol)
+    out["giant_precision_error"] = giant_ep
+    out["giant_precision_error_norm"] = giant_ep / var
+    out["components_disagreeing"] = n_dis
     out["time_to_consensus_s"] = float(time_to_consensus_s)
+    out["time_precision_below_threshold_s"] = float(time_precision_below_threshold_s)
     return out
 
 

@@ -33,6 +33,7 @@ from kilo_env.backend import njit
 
 __all__ = [
     "averaging_matrix",
+    "component_agreement",
     "connected_component_labels",
     "coverage_area",
     "error_shares",
@@ -44,7 +45,9 @@ __all__ = [
     "robots_in_roi",
     "second_eigenvalue",
     "second_eigenvalue_of_pairs",
+    "time_to_consensus",
     "time_to_threshold",
+    "track_below",
 ]
 
 TWO_PI = 2.0 * np.pi
@@ -398,14 +401,18 @@ def giant_component_size(i, j, n: int) -> int:
     return int(np.bincount(connected_component_labels(i, j, n), minlength=n).max())
 
 
-def network_metrics(positions, r_link_m: float = 0.10, pairs=None) -> dict:
+def network_metrics(positions, r_link_m: float = 0.10, pairs=None,
+                    labels: np.ndarray | None = None) -> dict:
     """Network statistics of the link graph (link when closer than ``r_link_m`` metres).
 
     positions: (N, 2) metres. pairs: optional ``(i, j)`` (i < j, each pair once) of exactly
     the pairs closer than ``r_link_m`` (e.g. the simulation's link list); searched with
-    :func:`link_pairs` if not given. Returns a dict with ``mean_degree`` (2E/N, float),
-    ``n_edges`` (int), ``giant_component`` (int), ``n_components`` (int), ``n_lost`` (int,
-    robots outside the giant component) and ``lambda2`` (float, see
+    :func:`link_pairs` if not given. labels: optional component labels of that graph
+    (:func:`connected_component_labels`), computed if not given. Returns a dict with
+    ``mean_degree`` (2E/N, float), ``n_edges`` (int), ``giant_component`` (int),
+    ``n_components`` (int), ``n_outside_giant`` (int, robots not in the giant component:
+    ``N - giant_component``; they may well be in other components), ``n_isolated`` (int,
+    robots with no link at all: the components of size 1) and ``lambda2`` (float, see
     :func:`second_eigenvalue_of_pairs`). Components by union-find (numba) or label
     propagation (numpy), O(N + E); nothing is N x N beyond the dense lambda2 of small N.
     """
@@ -417,7 +424,8 @@ def network_metrics(positions, r_link_m: float = 0.10, pairs=None) -> dict:
             "n_edges": 0,
             "giant_component": 0,
             "n_components": 0,
-            "n_lost": 0,
+            "n_outside_giant": 0,
+            "n_isolated": 0,
             "lambda2": 0.0,
         }
     if pairs is None:
@@ -425,7 +433,8 @@ def network_metrics(positions, r_link_m: float = 0.10, pairs=None) -> dict:
     else:
         i = np.asarray(pairs[0], dtype=np.int64).ravel()
         j = np.asarray(pairs[1], dtype=np.int64).ravel()
-    labels = connected_component_labels(i, j, n)
+    if labels is None:
+        labels = connected_component_labels(i, j, n)
     sizes = np.bincount(labels, minlength=n)
     giant = int(sizes.max())
     return {
@@ -433,9 +442,42 @@ def network_metrics(positions, r_link_m: float = 0.10, pairs=None) -> dict:
         "n_edges": int(i.size),
         "giant_component": giant,
         "n_components": int(np.count_nonzero(sizes)),
-        "n_lost": int(n - giant),
+        "n_outside_giant": int(n - giant),
+        "n_isolated": int(np.count_nonzero(sizes == 1)),
         "lambda2": second_eigenvalue_of_pairs(i, j, n, labels),
     }
+
+
+def component_agreement(values, labels, gap_tol: float) -> tuple[float, float, int]:
+    """How far the link components agree: ``(giant_mean, giant_E_P, n_disagreeing)``.
+
+    values: (N,) the robots' estimates; labels: (N,) their component labels
+    (:func:`connected_component_labels`: a label is the smallest robot index of its
+    component). The giant component is the largest, ties to the smallest label (as
+    ``kilo_env.reward.in_giant_component``). ``giant_E_P = mean_{i in giant} (z_i -
+    giant_mean)^2``, the precision error inside the giant component (units of ``values``
+    squared). ``n_disagreeing``: the components other than the giant whose mean estimate
+    differs from ``giant_mean`` by strictly more than ``gap_tol`` (units of ``values``).
+    NaN, NaN, 0 for N == 0. O(N) time and memory (bincounts over the labels).
+    """
+    v = np.asarray(values, dtype=float).ravel()
+    lab = np.asarray(labels, dtype=np.int64).ravel()
+    if v.shape != lab.shape:
+        raise ValueError(f"values and labels differ in shape: {v.shape} vs {lab.shape}")
+    if not gap_tol >= 0.0:
+        raise ValueError(f"gap_tol must be a number >= 0, got {gap_tol!r}")
+    n = v.size
+    if n == 0:
+        return math.nan, math.nan, 0
+    sizes = np.bincount(lab, minlength=n)
+    g = int(np.argmax(sizes))  # the first maximum: the smallest label
+    means = np.bincount(lab, weights=v, minlength=n)[sizes > 0] / sizes[sizes > 0]
+    comp = np.flatnonzero(sizes)
+    g_mean = float(means[comp == g][0])
+    inside = v[lab == g]
+    giant_ep = float(np.mean((inside - inside.mean()) ** 2))
+    n_dis = int(np.count_nonzero((np.abs(means - g_mean) > gap_tol) & (comp != g)))
+    return g_mean, giant_ep, n_dis
 
 
 # --------------------------------------------------------------------------- sparse lambda2
@@ -730,6 +772,37 @@ def time_to_threshold(times, series, threshold: float) -> float:
     above = np.flatnonzero(~below)
     k = 0 if above.size == 0 else above[-1] + 1
     return float(t[k])
+
+
+def time_to_consensus(times, precision, threshold: float) -> float:
+    """The paper's time to consensus (steady state, Fig. 4c): first passage of the change.
+
+    times: (T,) the sample times (one control step apart); precision: (T,) the normalised
+    precision error E_P / Var_ROI at those times. The change of step k is
+    ``|E_P(t_{k+1}) - E_P(t_k)|``, the change over one control step; the result is the
+    first ``t_k`` from which every change is strictly below ``threshold`` to the end of the
+    series (:func:`time_to_threshold` of the changes at ``times[:-1]``), NaN if the last
+    change is not below (or T < 2). ``kilo_env.task.Task`` tracks the same quantity step by
+    step (:func:`track_below`), and Fig. 4 (``baselines.experiments.studies``) takes it from
+    here.
+    """
+    t = np.asarray(times, dtype=float).ravel()
+    ep = np.asarray(precision, dtype=float).ravel()
+    if t.shape != ep.shape:
+        raise ValueError(f"times and precision differ in shape: {t.shape} vs {ep.shape}")
+    return time_to_threshold(t[:-1], np.abs(np.diff(ep)), threshold)
+
+
+def track_below(since, time, value, threshold: float) -> None:
+    """One step of :func:`time_to_threshold`, online, in place over a batch.
+
+    since: (B,) float, the first time from which ``value`` has stayed strictly below
+    ``threshold`` (inf: not below now); time: scalar or (B,), the time this sample is
+    labelled with; value: (B,) this sample (NaN counts as not below). After the call
+    ``since`` holds ``time_to_threshold`` of the series so far, inf where it is NaN.
+    """
+    np.minimum(since, time, out=since)
+    since[~(np.asarray(value) < threshold)] = np.inf
 
 
 # ---------------------------------------------------------------------- compiled (numba)

@@ -31,6 +31,7 @@ from kilo_env.core import SwarmSim
 from kilo_env.env_config import EnvConfig
 from kilo_env.fields import LIGHT_MAX
 from kilo_env.measure import CONSENSUS_THRESHOLD, swarm_metrics
+from kilo_env.metrics import track_below
 from kilo_env.observation import ObservationLayout, build_observations
 from kilo_env.reward import REWARD_TERMS, combine, reward_shares, swarm_values
 
@@ -85,8 +86,15 @@ class Task:
         self.term_sums = np.zeros((self.n_swarms, len(REWARD_TERMS)))
         """Episode sums ``(B, T)`` of every unweighted reward term (``REWARD_TERMS`` order)."""
         self.consensus_since_s = np.full(self.n_swarms, np.inf)
-        """Per swarm: since when E_P / Var of the estimates has stayed below
-        ``kilo_env.measure.CONSENSUS_THRESHOLD`` (inf while above: not reached)."""
+        """Per swarm: the paper's time to consensus so far, since when every change of E_P /
+        Var over one control step has stayed below ``kilo_env.measure.CONSENSUS_THRESHOLD``
+        (inf while the last change is not: not reached; ``metrics.time_to_consensus``)."""
+        self.precision_below_since_s = np.full(self.n_swarms, np.inf)
+        """Per swarm: since when E_P / Var itself has stayed below the threshold."""
+        self._last_precision = np.full(self.n_swarms, np.nan)
+        """E_P / Var of every swarm at its last reset or step (the change's start)."""
+        self._last_time_s = np.zeros(self.n_swarms)
+        """The time of ``_last_precision``."""
         self.last_shares: dict[str, np.ndarray] = {}
         """Unweighted per-robot shares ``(B, N)`` of every reward term at the last step."""
         self._renderer = None
@@ -104,12 +112,13 @@ class Task:
             fields = ([field_of(f) for f in fields] if isinstance(fields, list | tuple)
                       else field_of(fields))
         self.sim.reset(seed=None if seed is None else int(seed), swarms=swarms, fields=fields)
-        if swarms is None:
-            self.term_sums[:] = 0.0
-            self.consensus_since_s[:] = np.inf
-        else:
-            self.term_sums[swarms] = 0.0
-            self.consensus_since_s[swarms] = np.inf
+        which = slice(None) if swarms is None else swarms
+        self.term_sums[which] = 0.0
+        self.consensus_since_s[which] = np.inf
+        self.precision_below_since_s[which] = np.inf
+        precision = reward_shares(self.sim, ("precision",))["precision"].sum(axis=1)
+        self._last_precision[which] = precision[which]
+        self._last_time_s[which] = self.sim.time_s[which]
         return self.observations()
 
     def check_actions(self, actions: Any) -> np.ndarray:
@@ -131,9 +140,13 @@ class Task:
             rewards = per_robot
         terms = swarm_values(shares)
         self.term_sums += terms
-        since = self.consensus_since_s
-        np.minimum(since, self.sim.time_s, out=since)
-        since[terms[:, _PRECISION] >= CONSENSUS_THRESHOLD] = np.inf  # not below: not reached
+        precision = terms[:, _PRECISION]  # E_P / Var of the estimates
+        track_below(self.consensus_since_s, self._last_time_s,
+                    np.abs(precision - self._last_precision), CONSENSUS_THRESHOLD)
+        track_below(self.precision_below_since_s, self.sim.time_s, precision,
+                    CONSENSUS_THRESHOLD)
+        self._last_precision[:] = precision
+        self._last_time_s[:] = self.sim.time_s
         return StepResult(self.observations(), rewards, swarm_reward, terms,
                           self.sim.steps >= self.max_cycles, shares, truth[0])
 
@@ -150,7 +163,7 @@ class Task:
         every reward term and its index."""
         b = int(swarm)
         return {
-            "episode_metrics": swarm_metrics(self.sim, b, self.consensus_since_s[b]),
+            "episode_metrics": self._metrics(b),
             "episode_reward_terms": dict(zip(REWARD_TERMS, self.term_sums[b].tolist(),
                                              strict=True)),
             "swarm": b,
@@ -159,8 +172,11 @@ class Task:
     # ------------------------------------------------------------------ analysis
     def metrics(self, swarm: int = 0) -> dict[str, float]:
         """The paper's metrics of swarm ``swarm`` now (:func:`kilo_env.measure.swarm_metrics`)."""
-        b = self._swarm(swarm)
-        return swarm_metrics(self.sim, b, self.consensus_since_s[b])
+        return self._metrics(self._swarm(swarm))
+
+    def _metrics(self, b: int) -> dict[str, float]:
+        return swarm_metrics(self.sim, b, self.consensus_since_s[b],
+                             self.precision_below_since_s[b])
 
     def state(self, swarm: int = 0) -> np.ndarray:
         """Global state ``(6 N,)`` float32 of one swarm: per robot x / h, y / h, cos, sin of

@@ -148,7 +148,7 @@ def test_reward_modes_and_terms(mode):
     m = env.metrics()
     assert terms["accuracy"] == pytest.approx(m["accuracy_error_norm"])
     assert terms["spatial_precision"] == pytest.approx(m["spatial_precision_error_norm"])
-    assert terms["lost"] == pytest.approx(m["robots_lost"] / 12)
+    assert terms["lost"] == pytest.approx(m["robots_outside_giant"] / 12)
 
 
 def test_metrics_keys_and_consistency():

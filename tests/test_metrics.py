@@ -211,7 +211,7 @@ def test_network_metrics_match_networkx(seed, n, k):
     comps = list(nx.connected_components(g))
     assert m["giant_component"] == max(len(c) for c in comps)
     assert m["n_components"] == len(comps)
-    assert m["n_lost"] == n - m["giant_component"]
+    assert m["n_outside_giant"] == n - m["giant_component"]
     i, j = link_pairs(pos)
     assert giant_component_size(i, j, n) == m["giant_component"]
 
@@ -225,7 +225,8 @@ def test_network_metrics_degenerate_sizes():
         "n_edges": 0,
         "giant_component": 1,
         "n_components": 1,
-        "n_lost": 0,
+        "n_outside_giant": 0,
+        "n_isolated": 1,
         "lambda2": 0.0,
     }
 

@@ -248,7 +248,7 @@ def test_network_metrics_match_dense_references(n, seed, k):
     assert m["mean_degree"] == pytest.approx(adj.sum() / n, rel=1e-12)
     assert m["giant_component"] == comps[0]
     assert m["n_components"] == len(comps)
-    assert m["n_lost"] == n - comps[0]
+    assert m["n_outside_giant"] == n - comps[0]
     want = dense_lambda2(adj) if n <= 1000 else 1.0  # the big ones are disconnected
     assert m["lambda2"] == pytest.approx(want, abs=1e-10)
     given = km.network_metrics(pts, pairs=pairs_of(adj))
@@ -259,7 +259,7 @@ def test_network_metrics_no_links():
     pts = np.arange(700)[:, None] * np.array([[1.0, 0.0]])
     m = km.network_metrics(pts)
     assert m == {"mean_degree": 0.0, "n_edges": 0, "giant_component": 1, "n_components": 700,
-                 "n_lost": 699, "lambda2": 1.0}
+                 "n_outside_giant": 699, "n_isolated": 700, "lambda2": 1.0}
 
 
 @pytest.mark.skipif(not kb.HAVE_NUMBA, reason="numba is not installed")
@@ -339,7 +339,8 @@ def test_swarm_metrics_match_the_dense_definitions(n, steps):
         assert m["mean_degree"] == pytest.approx(adj.sum() / n, rel=1e-12)
         assert m["giant_component"] == comps[0]
         assert m["n_components"] == len(comps)
-        assert m["robots_lost"] == n - comps[0]
+        assert m["robots_outside_giant"] == n - comps[0]
+        assert m["robots_isolated"] == int(np.count_nonzero(adj.sum(axis=1) == 0))
         assert m["lambda2"] == pytest.approx(dense_lambda2(adj), abs=1e-10)
         assert m["coverage_area_m2"] == pytest.approx(dense_union_area(pos, COVER_RADIUS_M),
                                                       rel=1e-12)

@@ -251,24 +251,33 @@ except ImportError as err:
     assert out.stdout.strip() == "ok"
 
 
-def test_time_to_consensus_is_the_first_time_E_P_stays_below_the_threshold():
+def test_the_two_consensus_times_are_their_offline_definitions_of_the_E_P_series():
+    """The env's tracked times equal ``time_to_consensus`` (Fig. 4's change of E_P) and
+    ``time_to_threshold`` (E_P itself) of the recorded series, reset sample included."""
     from kilo_env.measure import CONSENSUS_THRESHOLD
-    from kilo_env.metrics import time_to_threshold
+    from kilo_env.metrics import time_to_consensus, time_to_threshold
 
     env = kilo_env.parallel_env(n_robots=12, max_cycles=300)  # consensus alone:
     env.reset(seed=2)  # the connected start patch stands still and averages its neighbours
-    times, ep = [], []
-    assert env.metrics()["time_to_consensus_s"] == np.inf  # not reached
+    m = env.metrics()
+    times, ep = [m["time_s"]], [m["precision_error_norm"]]
+    assert m["time_to_consensus_s"] == np.inf  # not reached
+    assert m["time_precision_below_threshold_s"] == np.inf
     while env.agents:
         env.step(dict.fromkeys(env.agents, np.array([0, 4, 0])))  # NEIGHBOURS averaging
         m = env.metrics()
         times.append(m["time_s"])
         ep.append(m["precision_error_norm"])
-    want = time_to_threshold(np.array(times), np.array(ep), CONSENSUS_THRESHOLD)
-    got = m["time_to_consensus_s"]
-    assert np.isfinite(want) and got == want
+    t, e = np.array(times), np.array(ep)
+    want = time_to_consensus(t, e, CONSENSUS_THRESHOLD)
+    assert np.isfinite(want) and m["time_to_consensus_s"] == want
+    below = time_to_threshold(t, e, CONSENSUS_THRESHOLD)
+    assert np.isfinite(below) and m["time_precision_below_threshold_s"] == below
+    assert want <= below  # E_P stops changing before (or when) it is small
     env.reset(seed=3)
-    assert env.metrics()["time_to_consensus_s"] == np.inf
+    m = env.metrics()
+    assert m["time_to_consensus_s"] == np.inf
+    assert m["time_precision_below_threshold_s"] == np.inf
 
 
 def test_metrics_and_the_lost_term_use_one_link_range():
@@ -277,4 +286,4 @@ def test_metrics_and_the_lost_term_use_one_link_range():
     for _ in range(30):
         _, _, _, _, infos = env.step({a: env.action_space(a).sample() for a in env.agents})
     m = env.metrics()
-    assert infos["kilobot_0"]["term_lost"] == pytest.approx(m["robots_lost"] / 30)
+    assert infos["kilobot_0"]["term_lost"] == pytest.approx(m["robots_outside_giant"] / 30)

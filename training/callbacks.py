@@ -33,7 +33,7 @@ class EpisodeMetricsCallback(BaseCallback):
                 continue
             seen.add(info["swarm"])
             row = {k: float(metrics[k]) for k in LOGGED_METRICS if k in metrics}
-            n = metrics["robots_lost"] + metrics["giant_component"]
+            n = metrics["robots_outside_giant"] + metrics["giant_component"]
             row["kept_giant_fraction"] = metrics["giant_component"] / n
             row["kept_roi_fraction"] = metrics["robots_in_roi"] / n
             for term, value in info["episode_reward_terms"].items():

@@ -74,11 +74,12 @@ CONDITIONS: tuple[Condition, ...] = (
 """The conditions of the study (the first is the default configuration)."""
 
 COLUMNS = ("fig3c_giant", "fig5_spatial_trueness", "fig5_spatial_precision", "fig5_radius_m",
-           "fig5_lost", "fig5_z_col")
+           "fig5_outside_giant", "fig5_z_col")
 
 
 def _episode(job: tuple[Condition, int, int, int]) -> list[float]:
-    """``[fig3c giant, fig5 E_T, E_P, radius, lost, z_col]`` of one seeded pair of episodes."""
+    """``[fig3c giant, fig5 E_T, E_P, radius, robots outside the giant, z_col]`` of one seeded
+    pair of episodes."""
     import kilo_env
     from kilo_env.baselines import make_policy, run_episode
 
@@ -90,7 +91,7 @@ def _episode(job: tuple[Condition, int, int, int]) -> list[float]:
     m5 = run_episode(env, make_policy("paper", env=env, **cond.paper), seed=seed)
     radius = float(np.hypot(*env.positions.T).mean())
     return [float(m3["giant_component"]), float(m5["spatial_trueness_error_norm"]),
-            float(m5["spatial_precision_error_norm"]), radius, float(m5["robots_lost"]),
+            float(m5["spatial_precision_error_norm"]), radius, float(m5["robots_outside_giant"]),
             float(m5["z_col"])]
 
 

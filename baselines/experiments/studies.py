@@ -41,9 +41,11 @@ from kilo_env.checks import is_int
 from kilo_env.config import SwarmConfig
 from kilo_env.core import SwarmSim
 from kilo_env.fields import ROI_HALF_WIDTH_M, make_field
+from kilo_env.measure import CONSENSUS_THRESHOLD
 from kilo_env.metrics import (
     connected_component_labels,
     estimation_errors,
+    time_to_consensus,
     time_to_threshold,
 )
 
@@ -72,8 +74,9 @@ __all__ = [
     "sample_square",
 ]
 
-CONSENSUS_DELTA = 1e-4
-"""The paper's steady-state threshold on the normalised precision error (Fig. 4c)."""
+CONSENSUS_DELTA = CONSENSUS_THRESHOLD
+"""The paper's steady-state threshold delta on the per-step change of the normalised precision
+error (Fig. 4c): ``kilo_env.measure.CONSENSUS_THRESHOLD``, the env's ``time_to_consensus_s``."""
 ROBOTS_PER_BATCH = 25_000
 """Fig. 4: most robots simulated at once (Monte Carlo runs are split into chunks)."""
 
@@ -183,7 +186,8 @@ def _rows(result: EpisodeResult, keys: Sequence[str] | None = None,
 # --------------------------------------------------------------------------- Figure 3
 
 FIG3_KEYS = ("time_s", "coverage_area_m2", "mean_degree", "giant_component", "n_components",
-             "robots_lost", "robots_in_roi", "n_dispersing", "n_waiting")
+             "robots_outside_giant", "robots_isolated", "robots_in_roi", "n_dispersing",
+             "n_waiting")
 
 
 def fig3_plan(runner: ExperimentRunner, sizes: Sequence[int], runs: int, steps: int,
@@ -284,11 +288,12 @@ def consensus_on_static_graphs(positions: np.ndarray, r_comm_m: float, max_steps
     normalised E_P has stayed below ``delta / 10`` for ``settle_steps`` steps.
 
     Returns arrays: ``ep`` ``(T + 1, B)`` normalised E_P at steps 0..T, ``t_ss`` ``(B,)``
-    steps to steady state (first step from which ``|E_P(t) - E_P(t-1)| < delta`` holds to the
-    end; NaN if it never does), ``t_ss_final`` ``(B,)`` (same, for ``|E_P(t) - E_P(T)|``),
-    ``mean_degree``, ``lambda2`` (second largest eigenvalue modulus of the averaging matrix
-    of each static graph), ``connected`` (bool), ``n_contacts_moved`` (robots the first step
-    moved by > 1 um).
+    steps to steady state (:func:`kilo_env.metrics.time_to_consensus`, the env's
+    ``time_to_consensus_s``: the first step ``t`` from which every change
+    ``|E_P(t' + 1) - E_P(t')|`` is below ``delta`` to the end; NaN if the last one is not),
+    ``t_ss_final`` ``(B,)`` (same, for ``|E_P(t) - E_P(T)|``), ``mean_degree``, ``lambda2``
+    (second largest eigenvalue modulus of the averaging matrix of each static graph),
+    ``connected`` (bool), ``n_contacts_moved`` (robots the first step moved by > 1 um).
     """
     pos = np.asarray(positions, dtype=np.float64)
     if pos.ndim != 3 or pos.shape[-1] != 2:
@@ -321,10 +326,8 @@ def consensus_on_static_graphs(positions: np.ndarray, r_comm_m: float, max_steps
         raise RuntimeError("robots moved during the static-graph experiment")
     ep_arr = np.asarray(ep)  # (T + 1, B)
     steps = np.arange(ep_arr.shape[0], dtype=float)
-    change = np.abs(np.diff(ep_arr, axis=0))  # change[t - 1] = |E_P(t) - E_P(t - 1)|
     from_final = np.abs(ep_arr - ep_arr[-1])
-    # t_ss = the first step t after which every change E_P(t') -> E_P(t' + 1) is below delta
-    t_ss = np.array([time_to_threshold(steps[:-1], change[:, s], delta) for s in range(b)])
+    t_ss = np.array([time_to_consensus(steps, ep_arr[:, s], delta) for s in range(b)])
     t_ss_final = np.array([time_to_threshold(steps, from_final[:, s], delta) for s in range(b)])
     i, j = sim.links.i, sim.links.j
     degree = np.bincount(i, minlength=b * n) + np.bincount(j, minlength=b * n)
