@@ -273,7 +273,8 @@ def test_other_fields_run(field):
         _, rewards, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
     assert np.isfinite(list(rewards.values())).all()
     m = env.metrics()
-    assert m.pop("time_to_consensus_s") == np.inf  # 20 random steps reach no consensus
+    assert m.pop("time_precision_below_threshold_s") == np.inf  # 20 random steps: E_P big
+    m.pop("time_to_consensus_s")  # inf, unless E_P happens to hold still (finite then)
     assert np.isfinite(list(m.values())).all()
 
 

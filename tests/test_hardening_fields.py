@@ -57,7 +57,8 @@ def run_env(field, backend: str, steps: int, **kwargs) -> list[float]:
             assert all(np.isfinite(o).all() for o in obs.values())
             rewards.append(next(iter(rew.values())))
         m = env.metrics()
-        assert m.pop("time_to_consensus_s") > 0  # inf: moving robots reach no consensus
+        assert m.pop("time_to_consensus_s") >= 0  # HOLD: E_P may stand still from the start
+        assert m.pop("time_precision_below_threshold_s") > 0  # inf: the samples disagree
         assert np.isfinite(list(m.values())).all()
     return rewards
 
