@@ -6,6 +6,7 @@ whole program on a scripted world (``shim/kilolib_host.c``) and compare it with 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -126,9 +127,17 @@ class RobotTwin:
         self.steps = min(self.steps + 1, 0xFFFF)
 
 
-def script_text(uid: int, init_light: int, steps: list[tuple[int, list[Message]]]) -> str:
-    """The scripted world of ``shim/kilolib_host.c``."""
-    lines = [f"uid {uid}", f"init {init_light}"]
+def script_text(uid: int, init_light: int, steps: list[tuple[int, list[Message]]],
+                hard: Sequence[int] = ()) -> str:
+    """The scripted world of ``shim/kilolib_host.c``; ``hard``: the bytes its ``rand_hard()``
+    returns first (then 42), e.g. the seed of the firmware's generator."""
+    hard = [int(b) for b in hard]
+    if len(hard) > 64 or any(not 0 <= b <= 255 for b in hard):
+        raise ValueError(f"hard must be at most 64 bytes in 0..255, got {hard}")
+    lines = [f"uid {uid}"]
+    if hard:
+        lines.append(f"hard {len(hard)} " + " ".join(map(str, hard)))
+    lines.append(f"init {init_light}")
     for light, msgs in steps:
         lines.append(f"step {light} {len(msgs)}")
         lines += [f"msg {m.uid} {m.dist_mm} {m.estimate_q} {m.signal}" for m in msgs]

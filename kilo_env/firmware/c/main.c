@@ -17,6 +17,8 @@
 #endif
 
 #define INIT_READINGS 64          /* light readings averaged before the first step */
+#define SEED_HARD_BYTES 5         /* rand_hard() bytes in the generator's seed */
+#define SEED_MARK 0xA5u           /* a fixed byte of the seed: it is never 0 */
 
 typedef struct {
     ke_ctl_t ctl;
@@ -32,6 +34,7 @@ typedef struct {
     uint16_t steps;
     uint32_t next_tick;
     uint8_t motion;               /* what the motors do now */
+    uint64_t rng;                 /* xorshift64 state of the controller's draws, never 0 */
     message_t msg;
 } robot_t;
 
@@ -105,6 +108,31 @@ static uint8_t colour(const ke_action_t *a) {
 #endif
 }
 
+/* The controller's uniforms. kilolib's rand_seed() takes one byte and rand_soft() keeps an
+ * 8-bit state (plus a counter that starts at 0), so seeding it at boot gives one of 256
+ * streams: in a swarm of 40, ~2.6 robots share one. Instead: Marsaglia's xorshift64
+ * (period 2^64 - 1), seeded once from SEED_HARD_BYTES rand_hard() bytes, SEED_MARK and
+ * kilo_uid packed into 64 bits, scrambled by splitmix64's finaliser (a bijection that maps
+ * 0 to 0 only). Distinct (bytes, uid) give distinct states, robots of distinct uids never
+ * share a state, and the mark keeps it nonzero. docs/FIRMWARE.md has the numbers. */
+static uint64_t seed_state(const uint8_t *hard, uint16_t uid) {
+    uint64_t z = ((uint64_t)SEED_MARK << 16) | uid;
+    for (uint8_t k = 0; k < SEED_HARD_BYTES; k++)
+        z |= (uint64_t)hard[k] << (24 + 8 * k);
+    z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
+    z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
+    return z ^ (z >> 31);
+}
+
+static uint16_t draw16(void) {    /* the top 16 bits of the next xorshift64 state */
+    uint64_t x = R.rng;
+    x ^= x << 13;
+    x ^= x >> 7;
+    x ^= x << 17;
+    R.rng = x;
+    return (uint16_t)(x >> 48);
+}
+
 static void control_step(void) {
     int16_t light = R.light;
     if (R.light_n)
@@ -122,7 +150,7 @@ static void control_step(void) {
                  &R.heard);
     uint16_t u[KE_DRAWS];
     for (uint8_t k = 0; k < KE_DRAWS; k++)
-        u[k] = (uint16_t)(((uint16_t)rand_soft() << 8) | rand_soft());
+        u[k] = draw16();
     ke_action_t a;
     ke_ctl_act(&R.ctl, R.obs, u, &a);
 #ifdef KE_TRACE
@@ -138,7 +166,10 @@ static void control_step(void) {
 }
 
 static void setup(void) {
-    rand_seed(rand_hard());
+    uint8_t hard[SEED_HARD_BYTES];
+    for (uint8_t k = 0; k < SEED_HARD_BYTES; k++)
+        hard[k] = rand_hard();
+    R.rng = seed_state(hard, kilo_uid);
     ke_ctl_reset(&R.ctl);
     R.incoming.n = 0;
     R.heard.n = 0;

@@ -2,6 +2,7 @@
  *
  * stdin (text):
  *   uid U                          the robot's kilo_uid
+ *   hard N B1 .. BN                the next N bytes rand_hard() returns (then 42 again)
  *   init L                         the light during setup()
  *   step L N                       one control period: the light, then N messages
  *   msg UID DIST_MM ESTIMATE_Q SIGNAL
@@ -34,6 +35,8 @@ message_tx_success_t kilo_message_tx_success = tx_ok_none;
 static int16_t world_light;
 static uint32_t light_calls;
 static uint32_t rng_state = 0x2545F491u;
+static uint8_t hard_bytes[64];
+static int hard_n, hard_next;
 
 void kilo_init(void) {}
 void delay(uint16_t ms) { (void)ms; }
@@ -46,7 +49,7 @@ void set_motors(uint8_t left, uint8_t right) { (void)left; (void)right; }
 void spinup_motors(void) {}
 void set_color(uint8_t color) { (void)color; }
 uint8_t estimate_distance(const distance_measurement_t *d) { return (uint8_t)d->low_gain; }
-uint8_t rand_hard(void) { return 42; }
+uint8_t rand_hard(void) { return hard_next < hard_n ? hard_bytes[hard_next++] : 42; }
 uint8_t rand_soft(void) {               /* xorshift32: a stand-in for kilolib's generator */
     rng_state ^= rng_state << 13;
     rng_state ^= rng_state >> 17;
@@ -91,6 +94,16 @@ void kilo_start(void (*setup)(void), void (*loop)(void)) {
             unsigned v;
             if (scanf("%u", &v) != 1) exit(2);
             kilo_uid = (uint16_t)v;
+        } else if (strcmp(word, "hard") == 0) {
+            int n;
+            unsigned b;
+            if (scanf("%d", &n) != 1 || n < 0 || n > 64) exit(2);
+            for (int i = 0; i < n; i++) {
+                if (scanf("%u", &b) != 1 || b > 255) exit(2);
+                hard_bytes[i] = (uint8_t)b;
+            }
+            hard_n = n;
+            hard_next = 0;
         } else if (strcmp(word, "init") == 0) {
             int l;
             if (scanf("%d", &l) != 1) exit(2);
