@@ -220,3 +220,6 @@ def test_evaluation_csv_and_fig3_columns_carry_the_new_names(tmp_path):
         assert key in header
     assert "robots_lost" not in header
     assert {"robots_outside_giant", "robots_isolated"} <= set(studies.FIG3_KEYS)
+    assert {"robots_outside_giant", "robots_isolated", "giant_precision_error_norm",
+            "components_disagreeing", "time_to_consensus_s",
+            "time_precision_below_threshold_s"} <= set(studies.FIG6_FINAL_KEYS)

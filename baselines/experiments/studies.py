@@ -518,7 +518,10 @@ def fig6_plan(runner: ExperimentRunner, t_sws: Sequence[int], runs: int, steps: 
 
 FIG6_FINAL_KEYS = ("robots_in_roi", "giant_component", "spatial_accuracy_error_norm",
                    "spatial_trueness_error_norm", "spatial_precision_error_norm",
-                   "accuracy_error_norm", "coordinate_accuracy_error", "coordinate_mean_m")
+                   "accuracy_error_norm", "coordinate_accuracy_error", "coordinate_mean_m",
+                   "robots_outside_giant", "robots_isolated", "precision_error_norm",
+                   "giant_precision_error_norm", "components_disagreeing",
+                   "time_to_consensus_s", "time_precision_below_threshold_s")
 
 
 def fig6_control(runner: ExperimentRunner, t_sws: Sequence[int] = (20, 80, 170),

@@ -76,6 +76,14 @@ def test_csv_contents_match_the_experiments(smoke_dir):
     assert all(int(r["runs"]) == 4 for r in summary4)
     final6 = _csv_rows(smoke_dir / "fig6_control_final.csv")
     assert {r["controller"] for r in final6} == {"collective", "individual"}
+    consensus = {"robots_outside_giant", "robots_isolated", "giant_precision_error_norm",
+                 "components_disagreeing", "time_to_consensus_s",
+                 "time_precision_below_threshold_s"}
+    assert {"robots_outside_giant", "robots_isolated"} <= set(fig3[0])
+    assert consensus <= set(final6[0])
+    for name in ("fig5_radial_timeseries.csv", "fig7_ramp_timeseries.csv"):
+        row = _csv_rows(smoke_dir / name)[0]
+        assert consensus <= set(row) and "robots_lost" not in row, name
     pos7 = _csv_rows(smoke_dir / "fig7_ramp_final_positions.csv")
     assert len(pos7) == 2 * 40
 
