@@ -7,6 +7,10 @@ the allowed keys of ``reward_weights`` all derive from it:
 
 {table}
 
+``lost`` is ``robots_outside_giant / N`` of ``env.metrics()``: a robot in a smaller component
+counts although it is not lost (``robots_isolated`` counts the ones with no neighbour at all).
+The name stays: saved training configs and the results in docs/TRAINING.md weigh it by it.
+
 The reward is ``-sum_k w_k * term_k``: per robot (``"local"``, shares) or the swarm's sum for
 every robot (``"shared"``).
 
