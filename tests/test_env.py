@@ -148,7 +148,7 @@ def test_reward_modes_and_terms(mode):
     m = env.metrics()
     assert terms["accuracy"] == pytest.approx(m["accuracy_error_norm"])
     assert terms["spatial_precision"] == pytest.approx(m["spatial_precision_error_norm"])
-    assert terms["lost"] == pytest.approx(m["robots_lost"] / 12)
+    assert terms["lost"] == pytest.approx(m["robots_outside_giant"] / 12)
 
 
 def test_metrics_keys_and_consistency():
@@ -273,7 +273,8 @@ def test_other_fields_run(field):
         _, rewards, *_ = env.step({a: env.action_space(a).sample() for a in env.agents})
     assert np.isfinite(list(rewards.values())).all()
     m = env.metrics()
-    assert m.pop("time_to_consensus_s") == np.inf  # 20 random steps reach no consensus
+    assert m.pop("time_precision_below_threshold_s") == np.inf  # 20 random steps: E_P big
+    m.pop("time_to_consensus_s")  # inf, unless E_P happens to hold still (finite then)
     assert np.isfinite(list(m.values())).all()
 
 
