@@ -87,6 +87,9 @@ SWARM_BOUNDS: dict[str, Bound] = {
     "min_distance_mm": Bound(0.0, 1000.0, False, "33 mm (touching) [K12]"),
     "light_noise": Bound(0.0, LIGHT_MAX, False,
                          "2 sensor units [FW]; the reading itself spans 0..1023"),
+    "light_gamma": Bound(0.2, 5.0, False,
+                         "1 = a linear sensor; 0.2 .. 5 bends the response far beyond any "
+                         "photodiode's"),
     "alpha": Bound(0.0, 1.0, False, "a memory weight"),
     "neighbour_memory": Bound(0.0, 1.0, False, "a memory weight"),
     "firmware_neighbour_weight": Bound(0.0, 1.0, False, "a weight"),
@@ -161,6 +164,11 @@ class SwarmConfig:
     light_noise: float = 2.0
     """Std of the light reading's noise [sensor units]; small because the firmware averages
     400 raw readings per sample [FW]."""
+    light_gamma: float = 1.0
+    """The light sensor's response: a robot reads ``1023 (L / 1023) ** light_gamma`` of the
+    true light ``L`` (before the noise). 1 (the default) is a linear sensor; no source gives
+    the Kilobot's curve, so other values are for sensitivity studies (the metrics always use
+    the true field)."""
     n_signals: int = 4
     """Symbols a message can carry besides the estimate (the paper needs 3: dispersing,
     waiting, sharing)."""

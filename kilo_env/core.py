@@ -368,10 +368,12 @@ class SwarmSim:
         self._true_light[idx] = vals
         sigma = float(self.config.light_noise)
         whole = bool(self.config.robot_integers)
+        seen = sensing.response(self._true_light[idx], self.config.light_gamma)
         if swarms is None and self.backend == "numba":
-            sensing.light_kernel(self._true_light, noise, sigma, self.light, self.light_prev,
-                                 LIGHT_MAX, whole)
+            sensing.light_kernel(seen, noise, sigma, self.light, self.light_prev, LIGHT_MAX,
+                                 whole)
             return
+        vals = seen
         self.light_prev[idx] = self.light[idx]
         self.light[idx] = sensing.read_light(vals, noise, self.config.light_noise, whole)
 

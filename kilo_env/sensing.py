@@ -1,7 +1,8 @@
 """Light sensing: each robot's noisy, clipped reading of the field at its position.
 
 Owns: :func:`field_at` (the one way a field is evaluated at robot positions and swarm
-times), the numpy reference :func:`read_light` and the numba kernel :func:`light_kernel`.
+times), the sensor's response curve :func:`response`, the numpy reference
+:func:`read_light` and the numba kernel :func:`light_kernel`.
 The standard normal draws are made by the caller, in the order ``kilo_env.core`` defines.
 """
 
@@ -21,6 +22,14 @@ def field_at(fields: FieldBatch, pos: np.ndarray, times: np.ndarray,
     if const is not None and type(pos) is np.ndarray and pos.dtype == np.float64:
         return np.asarray(const.values(pos), dtype=np.float64)  # the hot path
     return fields.values(pos, times, swarms=swarms)
+
+
+def response(vals: np.ndarray, gamma: float) -> np.ndarray:
+    """What the sensor makes of the true light ``vals``: ``LIGHT_MAX (vals / LIGHT_MAX) **
+    gamma`` (``SwarmConfig.light_gamma``); ``vals`` itself, not a copy, for a linear sensor."""
+    if gamma == 1.0:
+        return vals
+    return LIGHT_MAX * (np.clip(vals, 0.0, LIGHT_MAX) / LIGHT_MAX) ** gamma
 
 
 def read_light(vals: np.ndarray, noise: np.ndarray, sigma: float, whole: bool = False
