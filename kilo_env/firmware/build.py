@@ -231,7 +231,8 @@ def run_host_replay(project: str | Path, q: np.ndarray, u: np.ndarray | None = N
 
 def run_firmware_host(project: str | Path, script: str, timeout: float = 120) -> list[dict]:
     """Run the whole firmware on the host's scripted world (``shim/kilolib_host.c``); one
-    dict per control step: ``obs`` (D,), ``u`` (3,), ``action`` (3,), ``estimate_q``."""
+    dict per control step: ``obs`` (D,), ``u`` (3,), ``action`` (3,), ``estimate_q`` (before
+    the step's update) and ``inbox_n`` (the senders that update averages)."""
     require_tools("make", "cc")
     make(project, "build/firmware_host")
     proc = subprocess.run([str(Path(project) / "build" / "firmware_host")], input=script,
@@ -244,11 +245,12 @@ def run_firmware_host(project: str | Path, script: str, timeout: float = 120) ->
             continue
         head, _, rest = line[4:].partition(" u ")
         u, _, rest = rest.partition(" act ")
-        act, _, est = rest.partition(" est ")
+        act, _, rest = rest.partition(" est ")
+        est, _, inbox_n = rest.partition(" in ")
         steps.append({"obs": np.array(head.split(), dtype=np.int64),
                       "u": np.array(u.split(), dtype=np.int64),
                       "action": np.array(act.split(), dtype=np.int64),
-                      "estimate_q": int(est)})
+                      "estimate_q": int(est), "inbox_n": int(inbox_n)})
     return steps
 
 

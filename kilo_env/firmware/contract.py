@@ -258,10 +258,40 @@ class QuantisedDraws:
 
 
 # ---------------------------------------------------------------------- the paper's controller
-def _steps(params: Any, name: str) -> int:
-    """A CBPT/PaperParams step count, whichever of ``<name>`` or its seconds form exists."""
-    cbpt = params.cbpt()
-    return int(getattr(cbpt, name))
+U16_MAX = 0xFFFF
+"""The largest step count or counter the C controller holds (``uint16_t``)."""
+
+
+def _whole_ms(name: str, seconds: float) -> int:
+    """``seconds`` as whole ms (the C's timers), or ValueError naming the parameter."""
+    ms = seconds * 1000.0
+    if abs(ms - round(ms)) > 1e-6:
+        raise ValueError(f"the firmware needs {name} in whole ms, got {ms} ms")
+    return int(round(ms))
+
+
+def _u16(name: str, value: int) -> int:
+    """``value`` if a ``uint16_t`` holds it, else ValueError naming the parameter."""
+    if not 0 <= value <= U16_MAX:
+        raise ValueError(f"{name} gives {value} on the robot, more than its uint16 counter "
+                         f"holds ({U16_MAX}): choose a smaller {name} (or a longer dt_s)")
+    return int(value)
+
+
+def _lost_decisions(cbpt: Any) -> int:
+    """The unchanged decisions after which CBPT turns at random: the first ``n`` at which
+    Python's float sum ``unchanged_s`` (0 plus ``n`` times ``decision_steps dt_s``) reaches
+    ``lost_s - 1e-9``. Computed with the very float additions the Python controller makes,
+    so the C's integer count is exact; ValueError beyond a uint16."""
+    step_s = cbpt.decision_steps * cbpt.dt_s
+    total, n = 0.0, 0
+    while True:
+        total += step_s
+        n += 1
+        if total >= cbpt.lost_s - 1e-9:
+            return n
+        if n >= U16_MAX:
+            return _u16("lost_s", n + 1)
 
 
 def paper_constants(params: Any) -> dict[str, int]:
@@ -269,47 +299,69 @@ def paper_constants(params: Any) -> dict[str, int]:
 
     Comparisons become integer ones: ``d < threshold`` on whole mm is ``d < ceil(threshold)``;
     ``|s - z| < stop_band`` on light x 32 is ``< ceil(32 stop_band)``; ``|s - s_last| >
-    change_threshold`` on whole units is ``> floor(change_threshold)``; a uniform
-    ``u < p`` is ``U < ceil(65536 p)``.
+    change_threshold`` on whole units is ``> floor(change_threshold)``; ``e > e_last +
+    rise_tolerance`` on errors x 32 is ``e - e_last > floor(32 rise_tolerance)``; a uniform
+    ``u < p`` is ``U < ceil(65536 p)``. Times the Python controller adds up as float seconds
+    (the consensus credit, the sampling time) are whole ms on the robot; CBPT's durations are
+    the step counts of :class:`CBPTParams` (``kilo_env.timing.steps_of``) and its unchanged
+    time a count of decisions (:func:`_lost_decisions`). A value the robot cannot hold is a
+    ValueError naming its parameter.
     """
     from kilo_env.timing import steps_of
 
-    dt_ms = params.dt_s * 1000.0
-    period_ms = params.consensus_period_s * 1000.0
-    for name, v in (("dt_s", dt_ms), ("consensus_period_s", period_ms)):
-        if abs(v - round(v)) > 1e-6:
-            raise ValueError(f"the firmware needs {name} in whole ms, got {v} ms")
-    walk = getattr(params, "walk_period_s", None)
-    sample = getattr(params, "sample_period_s", None)
+    cbpt = params.cbpt()
+    dt_ms = _whole_ms("dt_s", params.dt_s)
+    period_ms = _whole_ms("consensus_period_s", params.consensus_period_s)
+    sample_ms = _whole_ms("sample_period_s", params.sample_period_s)
+    pause_ms = _whole_ms("init_pause_s", params.init_pause_s)
+    if sample_ms < 1:
+        raise ValueError(f"the firmware needs sample_period_s >= 1 ms, got {sample_ms} ms")
+    init_samples = _u16("init_samples", int(params.init_samples))
+    if init_samples * sample_ms + dt_ms > 2**31 - 1:  # the sampling time in a uint32 ms
+        raise ValueError(f"init_samples x sample_period_s ({init_samples} x {sample_ms} ms) "
+                         "overflows the robot's sampling clock")
+    # the first iteration comes init_pause_s after the sampling step (Python: credit_s)
+    first_credit_ms = period_ms - pause_ms if pause_ms > 0 else dt_ms
     return {
-        "DT_MS": int(round(dt_ms)),
-        "PERIOD_MS": int(round(period_ms)),
+        "DT_MS": dt_ms,
+        "PERIOD_MS": period_ms,
+        "SAMPLE_MS": sample_ms,
+        "FIRST_CREDIT_MS": first_credit_ms,
         "THRESHOLD_MM": int(math.ceil(params.threshold_mm - 1e-9)),
         "DISTANCE_LAST": int(params.distance_rule == "last"),
-        "WALK_STEPS": steps_of(walk, params.dt_s) if walk is not None else 1,
-        "SAMPLE_STEPS": steps_of(sample, params.dt_s) if sample is not None else 1,
-        "INIT_SAMPLES": int(params.init_samples),
-        "CONSENSUS_ITERATIONS": int(params.consensus_iterations),
+        "WALK_STEPS": _u16("walk_period_s", steps_of(params.walk_period_s, params.dt_s)),
+        "INIT_SAMPLES": init_samples,
+        "CONSENSUS_ITERATIONS": _u16("consensus_iterations", int(params.consensus_iterations)),
         "WEIGHTS_FIRMWARE": int(params.weights == "firmware"),
-        "FMIX_ITERATIONS": int(params.firmware_mix_iterations),
+        "FMIX_ITERATIONS": _u16("firmware_mix_iterations", int(params.firmware_mix_iterations)),
+        "REENTRY_RESTARTS": int(bool(params.reentry_restarts)),
+        "PHOTOTAXIS_PAUSES": int(bool(params.phototaxis_pauses)),
         "STOP_BAND_Q": int(math.ceil(params.stop_band * ESTIMATE_SCALE - 1e-9)),
         "CHANGE_T": int(math.floor(params.change_threshold + 1e-9)),
-        "TURN_STEPS": _steps(params, "turn_steps"),
-        "FORWARD_STEPS": _steps(params, "forward_after_turn_steps"),
-        "LOST_STEPS": _steps(params, "lost_steps"),
+        "RISE_Q": int(math.floor(params.rise_tolerance * ESTIMATE_SCALE + 1e-9)),
+        "TURN_STEPS": _u16("turn_s", cbpt.turn_steps),
+        "FORWARD_STEPS": _u16("forward_after_turn_s", cbpt.forward_after_turn_steps),
+        "DECISION_STEPS": _u16("decision_period_s", cbpt.decision_steps),
+        "STOP_STEPS": _u16("stop_hold_s", cbpt.stop_steps),
+        "LOST_DECISIONS": _lost_decisions(cbpt),
+        "UNCHANGED_RESETS": int(bool(params.unchanged_resets)),
         "P_RIGHT_U16": int(math.ceil(params.p_turn_right * DRAW_SCALE - 1e-9)),
         "DISPERSION_ONLY": int(bool(params.dispersion_only)),
+        # firmware: a robot that would start consensus stops there and holds
+        "DISPERSION_FREEZE": int(bool(params.dispersion_only) and params.variant == "firmware"),
     }
 
 
 def robot_paper_params(params: Any) -> Any:
-    """``params`` with every threshold moved half a quantum, so that on observations decoded
-    from robot integers (:meth:`Contract.from_robot`) the float controller makes exactly the
-    integer comparisons of :func:`paper_constants` (the float32 rounding of a decoded value
-    can no longer fall on the wrong side of a threshold). On exact integer inputs the rules
-    are the same as ``params``'."""
+    """``params`` with every threshold (distance, stop band, light change, rise tolerance)
+    moved half a quantum, so that on observations decoded from robot integers
+    (:meth:`Contract.from_robot`) the float controller makes exactly the integer comparisons
+    of :func:`paper_constants` (the float32 rounding of a decoded value can no longer fall on
+    the wrong side of a threshold). On exact integer inputs the rules are the same as
+    ``params``'."""
     c = paper_constants(params)
     return replace(params,
                    threshold_mm=c["THRESHOLD_MM"] - 0.5,
                    stop_band=max(c["STOP_BAND_Q"] - 0.5, 0.0) / ESTIMATE_SCALE,
-                   change_threshold=c["CHANGE_T"] + 0.5)
+                   change_threshold=c["CHANGE_T"] + 0.5,
+                   rise_tolerance=(c["RISE_Q"] + 0.5) / ESTIMATE_SCALE)

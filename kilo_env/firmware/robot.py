@@ -1,7 +1,8 @@
 """A Python twin of the firmware's control step (``main.c``, ``ke_obs.c``,
 ``ke_estimate.c``) for one robot: what it makes of its light readings and the messages it
-heard, its fixed-point estimate, and its observation. The tests run the host build of the
-whole program on a scripted world (``shim/kilolib_host.c``) and compare it with this.
+heard, its inbox (the senders its estimate averages, :mod:`kilo_env.inbox`), its fixed-point
+estimate, and its observation. The tests run the host build of the whole program on a
+scripted world (``shim/kilolib_host.c``) and compare it with this.
 """
 
 from __future__ import annotations
@@ -36,7 +37,8 @@ def _c_div(a: int, b: int) -> int:
 
 def estimate_update(z: int, count: int, rule: int, light: int, heard_q: list[int],
                     w_alpha: int, w_memory: int, w_neighbour: int) -> tuple[int, int]:
-    """``ke_estimate_update``: the estimate x 256 and sample count after ``rule``."""
+    """``ke_estimate_update``: the estimate x 256 and sample count after ``rule``, averaging
+    over ``heard_q`` (the inbox's estimates x 32)."""
     s = light << 8
     total = sum(q << 3 for q in heard_q)
     n = len(heard_q)
@@ -65,8 +67,8 @@ def estimate_update(z: int, count: int, rule: int, light: int, heard_q: list[int
 
 @dataclass
 class RobotTwin:
-    """The firmware's state between control steps, and :meth:`step` (one control step with
-    the light of the period and the messages heard in it)."""
+    """The firmware's state between control steps: :meth:`observe` (a control step's light
+    and the messages heard in it, in arrival order) then :meth:`act` (its action)."""
 
     contract: Contract
     weights: tuple[int, int, int]
@@ -77,6 +79,8 @@ class RobotTwin:
     steps: int = 0
     last: tuple[int, int, int] = (0, 0, 0)
     heard: list[Message] = field(default_factory=list)
+    inbox: dict[int, int] = field(default_factory=dict)
+    """``ke_inbox_t``: sender uid -> its latest estimate x 32, in listing order."""
 
     def start(self, light: int) -> None:
         """``setup()``: the first reading initialises the estimate."""
@@ -94,6 +98,9 @@ class RobotTwin:
         for m in messages:  # the latest message per sender; senders beyond the cap dropped
             if m.uid in table or len(table) < c.nb_cap:
                 table[m.uid] = m
+            # the inbox takes every message (ke_inbox_add): it keeps its senders over HOLDs
+            if m.uid in self.inbox or len(self.inbox) < c.nb_cap:
+                self.inbox[m.uid] = m.estimate_q
         heard = sorted(table.values(), key=lambda m: m.dist_mm)  # stable: arrival order
         self.heard = heard
         light_prev, self.light = self.light, light
@@ -118,10 +125,13 @@ class RobotTwin:
         return obs
 
     def act(self, action: tuple[int, int, int]) -> None:
-        """After the controller: the estimate update, the last action, the clock."""
-        self.z, self.count = estimate_update(self.z, self.count, int(action[1]), self.light,
-                                             [m.estimate_q for m in self.heard],
-                                             *self.weights)
+        """After the controller: the estimate update over the inbox (emptied by every rule
+        but HOLD), the last action, the clock."""
+        rule = int(action[1])
+        self.z, self.count = estimate_update(self.z, self.count, rule, self.light,
+                                             list(self.inbox.values()), *self.weights)
+        if rule != 0:
+            self.inbox = {}
         self.last = tuple(int(a) for a in action)
         self.steps = min(self.steps + 1, 0xFFFF)
 

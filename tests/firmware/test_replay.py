@@ -13,25 +13,49 @@ from tests.firmware.conftest import N_ROBOTS, SEEDS, STEPS, need_host
 FLOAT_AGREEMENT = 0.93
 
 
+def _phototaxis_decisions(agreement) -> dict[int, int]:
+    """Motions of robots in phototaxis in the reference replay (a motion of a sharing robot
+    that is not a walk: every FORWARD/LEFT/RIGHT while signalling 2), counted."""
+    ref = agreement.ref
+    moving = ref[..., 2] == 2
+    return {m: int((moving & (ref[..., 0] == m)).sum()) for m in (1, 2, 3)}
+
+
 def test_paper_controller_matches_action_for_action(paper_project, paper_recording):
     need_host()
+    assert paper_project.paper_params.variant == "firmware"  # the default
     agreement, _, _ = replay_paper(paper_project, paper_recording)
     assert agreement.robot_steps == len(SEEDS) * STEPS * N_ROBOTS == 24_000
     assert agreement.c_vs_ref == agreement.robot_steps
-    # the replay reached every phase: walks, samples, consensus rules and phototaxis moves
+    # the replay reached every phase: walks, samples, the firmware's mix then neighbours,
+    # phototaxis moves and turns
     ref = agreement.ref
-    assert set(np.unique(ref[..., 1])) >= {0, 1, 2, 3, 4}
+    assert set(np.unique(ref[..., 1])) == {0, 1, 4, 5}
     assert set(np.unique(ref[..., 2])) == {0, 1, 2}
+    assert min(_phototaxis_decisions(agreement).values()) > 0
 
 
-@pytest.mark.parametrize("overrides", [{"distance_rule": "last", "weights": "firmware"},
-                                       {"dispersion_only": True}])
+@pytest.mark.parametrize("overrides", [
+    {"variant": "text"},
+    {"variant": "text", "distance_rule": "last", "weights": "firmware"},
+    {"dispersion_only": True},
+    {"variant": "text", "dispersion_only": True},
+    {"reentry_restarts": False, "phototaxis_pauses": False, "unchanged_resets": True},
+])
 def test_paper_variants(tmp_path, env, overrides):
     need_host()
     project = export_paper(tmp_path / "p", env=env, **overrides)
-    rec = record(env, PaperController.for_env(env, **overrides), (7,), 200)
+    full = overrides == {"variant": "text"}  # long enough for phototaxis
+    rec = record(env, PaperController.for_env(env, **overrides), SEEDS if full else (7,),
+                 STEPS if full else 200)
     agreement, _, _ = replay_paper(project, rec)
     assert agreement.c_vs_ref == agreement.robot_steps
+    rules = set(np.unique(agreement.ref[..., 1]))
+    if overrides.get("dispersion_only"):
+        assert rules <= {0, 1}
+    elif full:  # Eq. 1, the running mean of samples, CBPT's moves and turns
+        assert rules == {0, 1, 2, 3, 4}
+        assert min(_phototaxis_decisions(agreement).values()) > 0
 
 
 def test_learned_policy_matches_integer_reference_and_float(ppo_project):

@@ -67,19 +67,22 @@ typedef struct {
     uint8_t walk_motion;
     uint8_t heard_acc;
     uint8_t dispersing_acc;
+    uint8_t started;              /* has started consensus at least once */
     uint16_t d_acc;               /* mm; KE_D_NONE if nothing heard */
     uint16_t samples_taken;
     uint16_t iterations;
+    uint32_t sampling_ms;         /* time spent taking the initial samples */
     int32_t credit_ms;
     uint32_t t;                   /* control steps since reset */
-    /* consensus-based phototaxis */
+    /* consensus-based phototaxis: the plan is a_motion for a_left steps, then b_motion */
     uint8_t fresh;
-    uint8_t turn_motion;
+    uint8_t a_motion;
+    uint8_t b_motion;
     int16_t s_last;               /* light */
     int16_t e_last;               /* |32 light - estimate_q| */
-    uint16_t unchanged;
-    uint16_t turn_left;
-    uint16_t forward_left;
+    uint16_t unchanged;           /* unchanged-light decisions since the last random turn */
+    uint16_t a_left;
+    uint16_t b_left;
 } ke_ctl_t;
 #else
 typedef struct {
@@ -117,6 +120,31 @@ void ke_heard_sort(ke_heard_t *h);
 void ke_build_obs(int16_t *obs, int16_t light, int16_t light_prev, uint16_t estimate_q,
                   uint16_t steps, const ke_action_t *last, const ke_heard_t *h);
 
+/* ------------------------------------------------------------------ the inbox */
+/* What the averaging rules use, as the env's kilo_env.inbox: the latest estimate of each
+ * sender heard since the robot last changed its estimate (every rule but HOLD), the first
+ * KE_NB_CAP senders only. Filled message by message (the receive callback), unlike the
+ * step's heard table it survives HOLD steps. */
+typedef struct {
+    uint16_t uid;
+    uint16_t estimate_q;          /* x 32 */
+    uint8_t fresh;                /* heard since the last ke_inbox_take */
+} ke_sender_t;
+
+typedef struct {
+    ke_sender_t s[KE_NB_CAP];
+    uint8_t n;
+} ke_inbox_t;
+
+/* A message of `uid`: a listed sender's value is replaced; a new one is listed if there is
+ * room (later new senders are dropped until the inbox is emptied). */
+void ke_inbox_add(ke_inbox_t *b, uint16_t uid, uint16_t estimate_q);
+/* The senders listed now and the sum of their estimates x 256, for ke_estimate_update;
+ * every listed sender is marked as taken. */
+void ke_inbox_take(ke_inbox_t *b, uint8_t *n, int32_t *sum);
+/* After a rule but HOLD: forget the taken senders (those heard again since stay). */
+void ke_inbox_drop_taken(ke_inbox_t *b);
+
 /* ------------------------------------------------------------------ the estimate */
 typedef struct {
     int32_t z;                    /* estimate x 256 */
@@ -124,8 +152,10 @@ typedef struct {
 } ke_estimate_t;
 
 void ke_estimate_init(ke_estimate_t *e, int16_t light);
-/* Apply update rule `rule` (KE_HOLD ...) with sample `light` and all heard estimates. */
-void ke_estimate_update(ke_estimate_t *e, uint8_t rule, int16_t light, const ke_heard_t *h);
+/* Apply update rule `rule` (KE_HOLD ...) with sample `light` and the inbox's `n` senders
+ * whose estimates x 256 sum to `sum` (ke_inbox_take). */
+void ke_estimate_update(ke_estimate_t *e, uint8_t rule, int16_t light, uint8_t n,
+                        int32_t sum);
 /* The estimate as it is observed and sent: round(32 z), 0..32736. */
 uint16_t ke_estimate_q(const ke_estimate_t *e);
 

@@ -1,6 +1,7 @@
 /* The estimate update rules of kilo_env.estimates in fixed point: the estimate is held x 256,
  * the weights (alpha, neighbour memory, firmware neighbour weight) x 4096 (ke_config.h), so
- * every product fits in 31 bits. Neighbour estimates arrive x 32 (the payload). */
+ * every product fits in 31 bits. Neighbour estimates arrive x 32 (the payload) and are
+ * averaged over the inbox (kilo_env.inbox), as in the env. */
 #include "ke_contract.h"
 
 #define W_ONE 4096L
@@ -14,12 +15,43 @@ static int32_t mix(int32_t wz, int32_t z, int32_t wm, int32_t m, int32_t ws, int
     return (wz * z + wm * m + ws * s + W_ONE / 2) >> 12;
 }
 
-void ke_estimate_update(ke_estimate_t *e, uint8_t rule, int16_t light, const ke_heard_t *h) {
+void ke_inbox_add(ke_inbox_t *b, uint16_t uid, uint16_t estimate_q) {
+    uint8_t i;
+    for (i = 0; i < b->n; i++)
+        if (b->s[i].uid == uid)
+            break;
+    if (i == b->n) {
+        if (b->n >= KE_NB_CAP)
+            return;              /* full: a new sender waits for the next update window */
+        b->n++;
+        b->s[i].uid = uid;
+    }
+    b->s[i].estimate_q = estimate_q;
+    b->s[i].fresh = 1;
+}
+
+void ke_inbox_take(ke_inbox_t *b, uint8_t *n, int32_t *sum) {
+    int32_t total = 0;
+    for (uint8_t i = 0; i < b->n; i++) {
+        total += (int32_t)b->s[i].estimate_q << 3;
+        b->s[i].fresh = 0;
+    }
+    *n = b->n;
+    *sum = total;
+}
+
+void ke_inbox_drop_taken(ke_inbox_t *b) {
+    /* messages that arrived after the take (while the controller ran) start the new window */
+    uint8_t k = 0;
+    for (uint8_t i = 0; i < b->n; i++)
+        if (b->s[i].fresh)
+            b->s[k++] = b->s[i];
+    b->n = k;
+}
+
+void ke_estimate_update(ke_estimate_t *e, uint8_t rule, int16_t light, uint8_t n,
+                        int32_t sum) {
     const int32_t s = (int32_t)light << 8;
-    int32_t sum = 0;                             /* heard estimates x 256 */
-    for (uint8_t i = 0; i < h->n; i++)
-        sum += (int32_t)h->nb[i].estimate_q << 3;
-    const uint8_t n = h->n;
     switch (rule) {
     case KE_SAMPLE_RESTART:
         e->z = s;

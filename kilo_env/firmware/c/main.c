@@ -23,6 +23,7 @@ typedef struct {
     ke_estimate_t est;
     ke_heard_t heard;             /* the messages of the last control step */
     ke_heard_t incoming;          /* filled by the receive interrupt */
+    ke_inbox_t inbox;             /* what the estimate averages (receive interrupt) */
     int16_t obs[KE_OBS_DIM];
     ke_action_t last;
     uint32_t light_sum;
@@ -38,7 +39,8 @@ typedef struct {
 static robot_t R;
 
 #ifdef KE_TRACE
-void ke_trace(const int16_t *obs, const uint16_t *u, const ke_action_t *a, uint16_t est_q);
+void ke_trace(const int16_t *obs, const uint16_t *u, const ke_action_t *a, uint16_t est_q,
+              uint8_t inbox_n);
 #endif
 
 static void rx_message(message_t *m, distance_measurement_t *d) {
@@ -47,6 +49,7 @@ static void rx_message(message_t *m, distance_measurement_t *d) {
     uint16_t est = (uint16_t)(m->data[0] | ((uint16_t)m->data[1] << 8));
     uint16_t uid = (uint16_t)(m->data[3] | ((uint16_t)m->data[4] << 8));
     ke_heard_add(&R.incoming, uid, estimate_distance(d), est, m->data[2]);
+    ke_inbox_add(&R.inbox, uid, est);     /* every message, as the env's inbox merges them */
 }
 
 static message_t *tx_message(void) {
@@ -113,9 +116,12 @@ static void control_step(void) {
     R.light_n = 0;
     R.light_prev = R.light;
     R.light = light;
+    uint8_t inbox_n;
+    int32_t inbox_sum;
     KE_CRITICAL_BEGIN;
     R.heard = R.incoming;
     R.incoming.n = 0;
+    ke_inbox_take(&R.inbox, &inbox_n, &inbox_sum);  /* the update window up to now */
     KE_CRITICAL_END;
     ke_heard_sort(&R.heard);
     ke_build_obs(R.obs, R.light, R.light_prev, ke_estimate_q(&R.est), R.steps, &R.last,
@@ -126,9 +132,14 @@ static void control_step(void) {
     ke_action_t a;
     ke_ctl_act(&R.ctl, R.obs, u, &a);
 #ifdef KE_TRACE
-    ke_trace(R.obs, u, &a, ke_estimate_q(&R.est));
+    ke_trace(R.obs, u, &a, ke_estimate_q(&R.est), inbox_n);
 #endif
-    ke_estimate_update(&R.est, a.update, R.light, &R.heard);
+    ke_estimate_update(&R.est, a.update, R.light, inbox_n, inbox_sum);
+    if (a.update != KE_HOLD) {    /* every rule but HOLD ends the update window */
+        KE_CRITICAL_BEGIN;
+        ke_inbox_drop_taken(&R.inbox);
+        KE_CRITICAL_END;
+    }
     drive(a.motion);
     set_color(colour(&a));
     set_payload(ke_estimate_q(&R.est), a.signal);

@@ -17,18 +17,21 @@ void ke_ctl_reset(ke_ctl_t *c) {
     c->walk_motion = KE_STOP;
     c->heard_acc = 0;
     c->dispersing_acc = 0;
+    c->started = 0;
     c->d_acc = KE_D_NONE;
     c->samples_taken = 0;
     c->iterations = 0;
+    c->sampling_ms = 0;
     c->credit_ms = 0;
     c->t = 0;
     c->fresh = 1;
-    c->turn_motion = KE_RIGHT;
+    c->a_motion = KE_STOP;
+    c->b_motion = KE_STOP;
     c->s_last = 0;
     c->e_last = 0;
     c->unchanged = 0;
-    c->turn_left = 0;
-    c->forward_left = 0;
+    c->a_left = 0;
+    c->b_left = 0;
 }
 
 /* Advance the iteration clock; 1 if the robot iterates this step. */
@@ -49,13 +52,30 @@ static uint8_t random_walk(uint16_t u) {
     return u < 49152u ? KE_LEFT : KE_RIGHT;
 }
 
-static void begin_turn(ke_ctl_t *c, uint8_t motion, uint16_t forward_steps) {
-    c->turn_left = KE_PAPER_TURN_STEPS - 1;
-    c->turn_motion = motion;
-    c->forward_left = forward_steps;
+/* Consensus starts afresh: samples, sampling time and iterations forgotten. */
+static void restart_consensus(ke_ctl_t *c) {
+    c->samples_taken = 0;
+    c->sampling_ms = 0;
+    c->iterations = 0;
 }
 
-/* One CBPT step (kilo_env.baselines.motion.CBPT) with light s and estimate zq (x 32). */
+static void cbpt_start(ke_ctl_t *c) {
+    c->fresh = 1;
+    c->unchanged = 0;
+    c->a_left = 0;
+    c->b_left = 0;
+}
+
+/* The plan: motion a for a_steps control steps, then b for b_steps. */
+static void plan(ke_ctl_t *c, uint8_t a, uint16_t a_steps, uint8_t b, uint16_t b_steps) {
+    c->a_motion = a;
+    c->a_left = a_steps;
+    c->b_motion = b;
+    c->b_left = b_steps;
+}
+
+/* One CBPT step (kilo_env.baselines.motion.CBPT) with light s and estimate zq (x 32): a
+ * robot whose plan has ended decides a new one, then follows it. */
 static uint8_t cbpt_step(ke_ctl_t *c, int16_t s, int16_t zq, uint16_t u_turn) {
     int16_t e = (int16_t)(KE_ESTIMATE_SCALE * s - zq);
     if (e < 0)
@@ -65,40 +85,50 @@ static uint8_t cbpt_step(ke_ctl_t *c, int16_t s, int16_t zq, uint16_t u_turn) {
         c->e_last = e;
         c->fresh = 0;
     }
-    if (c->turn_left > 0) {
-        c->turn_left--;
-        return c->turn_motion;
-    }
-    if (c->forward_left > 0) {
-        c->forward_left--;
-        return KE_FORWARD;
-    }
-    if (e < KE_PAPER_STOP_BAND_Q)
-        return KE_STOP;
-    int16_t ds = s - c->s_last;
-    if (ds < 0)
-        ds = -ds;
-    if (ds > KE_PAPER_CHANGE_T) {
-        uint8_t motion;
-        if (e < c->e_last) {
-            motion = KE_FORWARD;
+    if (c->a_left == 0 && c->b_left == 0) {
+        if (e < KE_PAPER_STOP_BAND_Q) {
+            plan(c, KE_STOP, KE_PAPER_STOP_STEPS, KE_STOP, 0);
         } else {
-            motion = KE_RIGHT;
-            begin_turn(c, KE_RIGHT, KE_PAPER_FORWARD_STEPS);
+            int16_t ds = s - c->s_last;
+            if (ds < 0)
+                ds = -ds;
+            const uint8_t changed = ds > KE_PAPER_CHANGE_T;
+            /* the error rose by more than the tolerance (x 32, in 32 bits: no overflow) */
+            const uint8_t worse = changed && (int32_t)e - c->e_last > KE_PAPER_RISE_Q;
+            if (worse)
+                plan(c, KE_RIGHT, KE_PAPER_TURN_STEPS, KE_FORWARD, KE_PAPER_FORWARD_STEPS);
+            if (changed) {
+                c->s_last = s;
+                c->e_last = e;
+#if KE_PAPER_UNCHANGED_RESETS
+                c->unchanged = 0;
+#endif
+            }
+            if (!worse) {
+                uint8_t lost = 0;
+                if (!changed) {
+                    /* Python adds the decision's seconds and compares with lost_s; here
+                     * the count of such decisions (KE_PAPER_LOST_DECISIONS, exact) */
+                    c->unchanged++;
+                    lost = c->unchanged >= KE_PAPER_LOST_DECISIONS;
+                }
+                uint8_t side = (uint32_t)u_turn < KE_PAPER_P_RIGHT_U16 ? KE_RIGHT : KE_LEFT;
+                plan(c, KE_FORWARD, KE_PAPER_DECISION_STEPS, side,
+                     lost ? KE_PAPER_TURN_STEPS : 0);
+                if (lost)
+                    c->unchanged = 0;
+            }
         }
-        c->s_last = s;
-        c->e_last = e;
-        c->unchanged = 0;
-        return motion;
     }
-    if (c->unchanged >= KE_PAPER_LOST_STEPS) {
-        uint8_t side = (uint32_t)u_turn < KE_PAPER_P_RIGHT_U16 ? KE_RIGHT : KE_LEFT;
-        begin_turn(c, side, 0);
-        c->unchanged = 0;
-        return side;
+    if (c->a_left > 0) {
+        c->a_left--;
+        return c->a_motion;
     }
-    c->unchanged++;
-    return KE_FORWARD;
+    if (c->b_left > 0) {
+        c->b_left--;
+        return c->b_motion;
+    }
+    return KE_STOP;
 }
 
 static int8_t signal_of(const int16_t *hot) {
@@ -174,8 +204,7 @@ void ke_ctl_act(ke_ctl_t *c, const int16_t *o, const uint16_t *u, ke_action_t *a
     uint8_t move = dw && close;
     if (move) {
         phase = PH_DISPERSING;
-        c->samples_taken = 0;
-        c->iterations = 0;
+        restart_consensus(c);
     }
     if (decide)
         c->walk_motion = move ? random_walk(u[0]) : KE_STOP;
@@ -186,36 +215,63 @@ void ke_ctl_act(ke_ctl_t *c, const int16_t *o, const uint16_t *u, ke_action_t *a
     if (dw && far && phase0 == PH_DISPERSING)
         phase = PH_WAITING;
     uint8_t start = dw && far && phase0 == PH_WAITING && !dispersing_heard;
+    uint8_t frozen_start = 0;
 #if KE_PAPER_DISPERSION_ONLY
+#if KE_PAPER_DISPERSION_FREEZE
+    frozen_start = start;    /* it stops in consensus and holds */
+#endif
     start = 0;
 #endif
+    if (frozen_start)
+        phase = PH_CONSENSUS;
+    if (start || frozen_start)
+        c->started = 1;
     if (start)
         phase = c->samples_taken < KE_PAPER_INIT_SAMPLES ? PH_INIT_SAMPLES : PH_CONSENSUS;
-    if (dw && !start && c->samples_taken == 0 && c->iterations == 0)
+    uint8_t pristine = c->samples_taken == 0 && c->iterations == 0;
+#if KE_PAPER_REENTRY_RESTARTS
+    pristine = pristine && !c->started;    /* a re-entering robot holds until it measures */
+#endif
+    if (dw && !start && pristine)
         update = KE_SAMPLE_RESTART;
 
-    /* ---- a dispersing neighbour pauses averaging */
-    if ((phase0 == PH_INIT_SAMPLES || phase0 == PH_CONSENSUS) && nb_dispersing)
-        phase = PH_WAITING;
-
-    /* ---- initial samples */
-    uint8_t init = phase == PH_INIT_SAMPLES;
-#if KE_PAPER_SAMPLE_STEPS > 1
-    init = init && ((c->t - 1) % KE_PAPER_SAMPLE_STEPS) == 0;
+    /* ---- a dispersing neighbour sends a robot past dispersion back to waiting */
+    uint8_t past = phase0 == PH_INIT_SAMPLES || phase0 == PH_CONSENSUS;
+#if KE_PAPER_PHOTOTAXIS_PAUSES
+    past = past || phase0 == PH_PHOTOTAXIS;
 #endif
+    if (past && nb_dispersing) {
+        phase = PH_WAITING;
+#if KE_PAPER_REENTRY_RESTARTS
+        restart_consensus(c);
+#endif
+    }
+
+    /* ---- initial samples: every sample instant within the step, one reading */
     uint8_t init_done = 0;
-    if (init) {
-        update = c->samples_taken == 0 ? KE_SAMPLE_RESTART : KE_SAMPLE_MEAN;
-        c->samples_taken++;
+    if (phase == PH_INIT_SAMPLES) {
+        c->sampling_ms += KE_PAPER_DT_MS;
+        /* samples due: ceil(sampling time / sample period), at most INIT_SAMPLES */
+        uint32_t due = (c->sampling_ms + (KE_PAPER_SAMPLE_MS - 1)) / KE_PAPER_SAMPLE_MS;
+        if (due > KE_PAPER_INIT_SAMPLES)
+            due = KE_PAPER_INIT_SAMPLES;
+        if (due > c->samples_taken) {
+            update = c->samples_taken == 0 ? KE_SAMPLE_RESTART : KE_SAMPLE_MEAN;
+            c->samples_taken = (uint16_t)due;
+        }
         if (c->samples_taken >= KE_PAPER_INIT_SAMPLES) {
             init_done = 1;
             phase = PH_CONSENSUS;
-            c->credit_ms = KE_PAPER_DT_MS;
+            c->credit_ms = KE_PAPER_FIRST_CREDIT_MS;
         }
     }
 
     /* ---- consensus iterations */
-    if (phase == PH_CONSENSUS && !init_done) {
+    uint8_t cons = phase == PH_CONSENSUS && !init_done;
+#if KE_PAPER_DISPERSION_ONLY
+    cons = 0;    /* the firmware's frozen robots hold */
+#endif
+    if (cons) {
         if (tick(c)) {
 #if KE_PAPER_WEIGHTS_FIRMWARE
             update = c->iterations < KE_PAPER_FMIX_ITERATIONS ? KE_FIRMWARE_MIX : KE_NEIGHBOURS;
@@ -226,16 +282,13 @@ void ke_ctl_act(ke_ctl_t *c, const int16_t *o, const uint16_t *u, ke_action_t *a
         }
         if (c->iterations >= KE_PAPER_CONSENSUS_ITERATIONS) {
             phase = PH_PHOTOTAXIS;
-            c->fresh = 1;
-            c->unchanged = 0;
-            c->turn_left = 0;
-            c->forward_left = 0;
+            cbpt_start(c);
             c->credit_ms = KE_PAPER_DT_MS;
         }
     }
 
-    /* ---- phototaxis (robots that were already in it) */
-    if (phase0 == PH_PHOTOTAXIS) {
+    /* ---- phototaxis (robots that were already in it and stay) */
+    if (phase0 == PH_PHOTOTAXIS && phase == PH_PHOTOTAXIS) {
         motion = cbpt_step(c, s, zq, u[1]);
         if (tick(c) && !nb_not_sharing)
             update = KE_NEIGHBOURS;

@@ -9,7 +9,8 @@
  * makes the control step); its messages arrive at its start; every 5th get_ambientlight()
  * returns -1 (as while a message is being received).
  * The firmware's trace (built with -DKE_TRACE) goes to stdout, one line per control step:
- *   obs v0 .. vD-1 u U0 U1 U2 act M U S est Q
+ *   obs v0 .. vD-1 u U0 U1 U2 act M U S est Q in N
+ * (Q the estimate before the step's update, N the senders in its inbox.)
  */
 #include <stdio.h>
 #include <stdlib.h>
@@ -66,12 +67,13 @@ uint16_t message_crc(const message_t *msg) {   /* CRC-16/CCITT over data and typ
     return crc;
 }
 
-void ke_trace(const int16_t *obs, const uint16_t *u, const ke_action_t *a, uint16_t est_q) {
+void ke_trace(const int16_t *obs, const uint16_t *u, const ke_action_t *a, uint16_t est_q,
+              uint8_t inbox_n) {
     printf("obs");
     for (int j = 0; j < KE_OBS_DIM; j++)
         printf(" %d", obs[j]);
-    printf(" u %u %u %u act %u %u %u est %u\n", u[0], u[1], u[2], a->motion, a->update,
-           a->signal, est_q);
+    printf(" u %u %u %u act %u %u %u est %u in %u\n", u[0], u[1], u[2], a->motion, a->update,
+           a->signal, est_q, inbox_n);
 }
 
 static void run_period(void (*loop)(void)) {
