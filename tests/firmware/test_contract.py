@@ -75,6 +75,57 @@ def test_paper_constants_and_half_quantum_thresholds():
         paper_constants(PaperParams(consensus_period_s=1.2505))
 
 
+@pytest.mark.parametrize("variant, expect", [
+    # firmware: 20 samples 50 ms apart (one step), first iteration 1.6 s later (-350 ms of
+    # credit), 2-step turns, a 0.45 s forward tail (0 steps), 1-step decisions, a 3-step stop
+    # hold, a random turn after 13 unchanged decisions of 1 s (>= 12.3 s)
+    ("firmware", {"SAMPLE_MS": 50, "FIRST_CREDIT_MS": -350, "RISE_Q": 32, "TURN_STEPS": 2,
+                  "FORWARD_STEPS": 0, "DECISION_STEPS": 1, "STOP_STEPS": 3,
+                  "LOST_DECISIONS": 13, "UNCHANGED_RESETS": 0, "REENTRY_RESTARTS": 1,
+                  "PHOTOTAXIS_PAUSES": 1, "DISTANCE_LAST": 1, "WEIGHTS_FIRMWARE": 1,
+                  "FMIX_ITERATIONS": 19}),
+    # text: one sample a step, a 0.2 s forward tail (the nearest step count: 0 at dt = 1 s),
+    # a random turn after 8 unchanged decisions
+    ("text", {"SAMPLE_MS": 1000, "FIRST_CREDIT_MS": 1000, "RISE_Q": 0, "TURN_STEPS": 2,
+              "FORWARD_STEPS": 0, "DECISION_STEPS": 1, "STOP_STEPS": 1, "LOST_DECISIONS": 8,
+              "UNCHANGED_RESETS": 1, "REENTRY_RESTARTS": 0, "PHOTOTAXIS_PAUSES": 0,
+              "DISTANCE_LAST": 0, "WEIGHTS_FIRMWARE": 0}),
+])
+def test_paper_constants_of_each_variant(variant, expect):
+    c = paper_constants(PaperParams(variant=variant))
+    assert {k: c[k] for k in expect} == expect
+    r = robot_paper_params(PaperParams(variant=variant))
+    assert r.rise_tolerance == (expect["RISE_Q"] + 0.5) / 32
+
+
+def test_lost_decisions_follow_the_float_sum():
+    # 0.1 s steps: Python's unchanged_s after 3 decisions is 0.30000000000000004 s (and
+    # 0.3 - 1e-9 is reached); 0.3 s decisions (3 steps) reach 12.3 s after 41
+    c = paper_constants(PaperParams(dt_s=0.1, decision_period_s=0.1, lost_s=0.3))
+    assert c["LOST_DECISIONS"] == 3 and c["DECISION_STEPS"] == 1
+    c = paper_constants(PaperParams(dt_s=0.1, decision_period_s=0.3, lost_s=12.3))
+    assert c["LOST_DECISIONS"] == 41 and c["DECISION_STEPS"] == 3
+
+
+@pytest.mark.parametrize("overrides, name", [
+    ({"turn_s": 70_000.0}, "turn_s"),
+    ({"stop_hold_s": 1e5}, "stop_hold_s"),
+    ({"decision_period_s": 1e5}, "decision_period_s"),
+    ({"forward_after_turn_s": 1e5}, "forward_after_turn_s"),
+    ({"lost_s": 1e6}, "lost_s"),
+    ({"walk_period_s": 1e5}, "walk_period_s"),
+    ({"consensus_iterations": 70_000}, "consensus_iterations"),
+    ({"init_samples": 70_000}, "init_samples"),
+    ({"sample_period_s": 0.0505}, "sample_period_s"),
+    ({"sample_period_s": 0.0004}, "sample_period_s"),
+    ({"init_pause_s": 1.6005}, "init_pause_s"),
+    ({"dt_s": 0.0005}, "dt_s"),
+])
+def test_paper_constants_reject_what_the_robot_cannot_hold(overrides, name):
+    with pytest.raises(ValueError, match=name):
+        paper_constants(PaperParams(**overrides))
+
+
 def test_quantised_draws_are_16_bit_and_logged():
     d = QuantisedDraws(np.random.default_rng(0))
     u = d.random((5, 3))

@@ -51,6 +51,15 @@ def test_cli_export(tmp_path):
     text = (tmp_path / "p" / "ke_config.h").read_text()
     assert "#define KE_PAPER_DISTANCE_LAST 1" in text
     assert "#define KE_PAPER_THRESHOLD_MM 55" in text
+    assert "#define KE_PAPER_WEIGHTS_FIRMWARE 1" in text  # the firmware variant by default
+    args = _parse(["export", "--policy", "paper", "--out", str(tmp_path / "t"),
+                   "--set", "variant=text"])
+    assert run_export(args) == 0
+    text = (tmp_path / "t" / "ke_config.h").read_text()
+    assert "#define KE_PAPER_WEIGHTS_FIRMWARE 0" in text
+    assert "#define KE_PAPER_FIRST_CREDIT_MS 1000L" in text
+    meta = json.loads((tmp_path / "t" / "export.json").read_text())
+    assert meta["params"]["variant"] == "text" and meta["params"]["lost_s"] == 8.0
 
 
 def test_cli_rejects_bad_input(tmp_path):
@@ -59,6 +68,9 @@ def test_cli_rejects_bad_input(tmp_path):
     with pytest.raises(ValueError, match="NAME=VALUE"):
         run_export(_parse(["export", "--policy", "paper", "--out", str(tmp_path / "y"),
                            "--set", "oops"]))
+    with pytest.raises(ValueError, match="turn_s"):  # more steps than a uint16 holds
+        run_export(_parse(["export", "--policy", "paper", "--out", str(tmp_path / "w"),
+                           "--set", "turn_s=1e6"]))
     with pytest.raises(ValueError, match="paper only"):
         run_export(_parse(["export", "--policy", "ppo:somewhere", "--out",
                            str(tmp_path / "z"), "--set", "threshold_mm=50"]))
