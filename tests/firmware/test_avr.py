@@ -53,6 +53,31 @@ def test_simavr_paper_gives_the_host_outputs(paper_project, paper_recording):
     assert 0 < run.stack_bytes < 1024 and run.worst_ms < 50
 
 
+def test_simavr_paper_phototaxis_gives_the_host_outputs(tmp_path, env):
+    """CBPT on the ATmega328P: a quick export (2 iterations, a 34 mm threshold) so that two
+    robots spend most of a 60-step window (what fits in flash) in phototaxis."""
+    need_host()
+    need_avr()
+    need("simavr")
+    from kilo_env.baselines.paper import PaperController
+    from kilo_env.firmware.export import export_paper
+    from kilo_env.firmware.replay import replay_paper
+
+    quick = {"consensus_iterations": 2, "threshold_mm": 34.0}
+    project = export_paper(tmp_path / "quick", env=env, **quick)
+    rec = record(env, PaperController.for_env(env, **quick), (7,), 60)
+    agreement, q, u = replay_paper(project, rec)
+    ref = agreement.ref[0]
+    moves = ((ref[..., 2] == 2) & (ref[..., 0] != 0)).sum(axis=0)  # sharing and moving
+    pick = np.argsort(-moves, kind="stable")[:2]
+    assert moves[pick].min() >= 30
+    sharing = ref[:, pick, 2] == 2
+    assert set(np.unique(ref[:, pick, 0][sharing])) == {0, 1, 2, 3}  # CBPT: every motion
+    run = run_simavr(project.out, q[0][:, pick], u[0][:, pick])
+    np.testing.assert_array_equal(run.actions, ref[:, pick])
+    np.testing.assert_array_equal(run.actions, agreement.c[0][:, pick])
+
+
 def test_simavr_ppo_gives_the_host_outputs(ppo_project):
     need_host()
     need_avr()
