@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from kilo_env.baselines.paper import PaperController
+from kilo_env.firmware.build import run_host_replay
 from kilo_env.firmware.export import export_paper
 from kilo_env.firmware.replay import record, replay_paper, replay_ppo
 from tests.firmware.conftest import N_ROBOTS, SEEDS, STEPS, need_host
@@ -83,3 +84,68 @@ def test_learned_policy_with_an_absolute_clock(tmp_path):
     agreement, _ = replay_ppo(project, rec)
     assert agreement.c_vs_ref == agreement.robot_steps
     assert agreement.ref_vs_float >= FLOAT_AGREEMENT, agreement.per_part()
+
+
+def _tie_trajectory(project, variant_seed: int, steps: int):
+    """One robot's integer observations built step by step against ``PaperController`` so
+    that the comparisons land on the C's integer thresholds: a neighbour exactly
+    ``THRESHOLD_MM`` away, and at CBPT's decisions an error exactly at the stop band (or one
+    below), a light change of exactly ``CHANGE_T`` (or one more), an error rise of exactly
+    ``RISE_Q`` (or one either side). ``(q (T, 1, D), u (T, 1, 3), actions, ties)``."""
+    from kilo_env.baselines.paper import Phase
+    from kilo_env.firmware.contract import QuantisedDraws
+
+    contract, c = project.contract, project.constants
+    lay = contract.layout
+    own, nbo = lay.own_offsets, lay.neighbour_offsets
+    rng = np.random.default_rng(variant_seed)
+    ctl = PaperController(project.replay_params, lay)
+    ctl.reset(variant_seed, 1)
+    ctl.rng = draws = QuantisedDraws(ctl.rng)
+    light, zq, prev = 600, 400 * 32, 600
+    rows, acts, ties = [], [], 0
+    for t in range(steps):
+        cb = ctl.cbpt
+        deciding = (ctl.phase[0] == Phase.PHOTOTAXIS and not cb.fresh[0]
+                    and cb.a_left[0] <= 0 and cb.b_left[0] <= 0)
+        if deciding:
+            s_last, e_last = int(round(cb.s_last[0])), int(round(cb.e_last[0] * 32))
+            kind = rng.integers(4)
+            if kind == 0:  # on the stop band's edge
+                light = s_last
+                zq = 32 * light - int(c["STOP_BAND_Q"]) + int(rng.integers(0, 2))
+            elif kind == 1:  # the light changed by exactly the threshold, or one more
+                light = s_last + (1 if s_last < 600 else -1) * (c["CHANGE_T"]
+                                                               + int(rng.integers(0, 2)))
+            else:  # a change with an error rise on the tolerance (or a fall)
+                light = s_last + (1 if s_last < 600 else -1) * (c["CHANGE_T"] + 1)
+                rise = c["RISE_Q"] + int(rng.integers(-1, 2)) if kind == 2 else -400
+                e = max(e_last + rise, c["STOP_BAND_Q"] + 1)
+                zq = 32 * light - e
+                ties += kind == 2 and e == e_last + c["RISE_Q"]
+            zq = int(np.clip(zq, 0, 32736))
+        q = np.zeros(lay.size, dtype=np.int64)
+        q[own["light"]], q[own["light_change"]], q[own["estimate"]] = light, light - prev, zq
+        q[own["heard"]] = 1
+        base = lay.own_size  # one sharing neighbour, exactly at the dispersion threshold
+        q[base + nbo["present"]] = 1
+        q[base + nbo["distance"]] = c["THRESHOLD_MM"] if t else c["THRESHOLD_MM"] - 1
+        q[base + nbo["estimate"]] = zq
+        q[base + nbo["signal"] + 2] = 1
+        acts.append(ctl.act(contract.from_robot(q[None, :]))[0])
+        rows.append(q)
+        prev = light
+    q = np.stack(rows)[:, None, :].astype(np.int16)
+    return q, np.stack(draws.log), np.stack(acts)[:, None, :], ties
+
+
+@pytest.mark.parametrize("variant", ["firmware", "text"])
+def test_paper_integer_ties(tmp_path, env, variant):
+    """Exact ties on every integer threshold of CBPT and the distance rule: the C takes the
+    Python controller's action on each."""
+    need_host()
+    project = export_paper(tmp_path / "p", env=env, variant=variant, consensus_iterations=2)
+    q, u, ref, ties = _tie_trajectory(project, 11, 600)
+    assert ties >= 20
+    np.testing.assert_array_equal(run_host_replay(project.out, q, u), ref)
+    assert set(np.unique(ref[:, 0, 0])) >= {0, 1, 3}  # stops, forward, turns right
