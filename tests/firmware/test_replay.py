@@ -59,6 +59,22 @@ def test_paper_variants(tmp_path, env, overrides):
         assert min(_phototaxis_decisions(agreement).values()) > 0
 
 
+@pytest.mark.parametrize("variant", ["firmware", "text"])
+def test_paper_at_another_control_step(tmp_path, variant):
+    """dt_s = 0.3: CBPT's durations become other step counts (text: 3-step decisions, a
+    random turn after 9 of them), the credit and sampling time other ms sums."""
+    need_host()
+    import kilo_env
+
+    env = kilo_env.parallel_env(n_robots=N_ROBOTS, max_cycles=900, dt_s=0.3)  # 270 s
+    project = export_paper(tmp_path / "p", env=env, variant=variant)
+    assert project.constants["DT_MS"] == 300
+    rec = record(env, PaperController.for_env(env, variant=variant), (3,), 900)
+    agreement, _, _ = replay_paper(project, rec)
+    assert agreement.c_vs_ref == agreement.robot_steps == 36_000
+    assert _phototaxis_decisions(agreement)[1] > 0
+
+
 def test_learned_policy_matches_integer_reference_and_float(ppo_project):
     need_host()
     import kilo_env
