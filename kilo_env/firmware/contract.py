@@ -83,7 +83,7 @@ class Contract:
         horizon_s: the episode length [s] (the clock slot's denominator); None: the clock
             slot cannot be decoded (a controller that does not read it).
         ticks_per_step: ``kilo_ticks`` per control step on the robot.
-        nb_cap: senders the firmware remembers per step.
+        nb_cap: senders the firmware remembers per step and per update window (its inbox).
     """
 
     layout: ObservationLayout
