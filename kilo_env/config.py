@@ -32,10 +32,8 @@ from kilo_env.fields import (
     field_from_dict,
     make_field,
 )
-from kilo_env.timing import per_step
+from kilo_env.timing import per_step, steps_of
 
-NOISE_REDRAWS = ("step", "substep")
-"""The values of ``SwarmConfig.motion_noise_redraw``."""
 RADIO_MODELS = ("independent", "crowded")
 """The values of ``SwarmConfig.radio`` (described in ``kilo_env.messages``)."""
 
@@ -81,6 +79,10 @@ SWARM_BOUNDS: dict[str, Bound] = {
     "calibration_spread": Bound(0.0, 1.0, False,
                                 "10 % [Kilosim]; the leg factors are clipped to 0.2..2 anyway"),
     "motion_noise": Bound(0.0, 1.0, False, "0.5 [fork]; > 1 would reverse a leg"),
+    "motion_noise_tau_s": Bound(0.0, 1e5, True,
+                                "1 s (the figures), 0.1 s [fork: every tick]; at most one "
+                                "physics tick is every tick, 1e5 s outlasts any episode (one "
+                                "draw per episode)"),
     "p_success": Bound(0.0, 1.0, False, "a probability"),
     "radio_edge_start": Bound(0.0, 1.0, False, "a fraction of r_comm_m; 1 = no edge loss"),
     "distance_noise_mm": Bound(0.0, 1000.0, False, "2 mm [K12]; a 1 m error is meaningless"),
@@ -127,14 +129,16 @@ class SwarmConfig:
     calibration_spread: float = 0.1
     """Std of each robot's per-leg speed factor around 1 (fixed per robot) [Kilosim: 10 %]."""
     motion_noise: float = 0.5
-    """Each leg's speed is multiplied by ``1 + U(-a, a)`` (redrawn as ``motion_noise_redraw``
-    says) [fork: a = 0.5]. Unequal legs make the heading drift while moving forward."""
-    motion_noise_redraw: str = "step"
-    """When the leg noise is redrawn: ``"step"`` (every control step; the default) or
-    ``"substep"`` (every physics substep, ``dt_s / substeps`` = 0.1 s by default, as the
-    authors' ARGoS fork redraws it every tick [fork]). ``"substep"`` draws ten times the
-    numbers (+7 % step time at 64 x 40) and changes the Fig. 5 end state (docs/RESULTS.md,
-    "Sensitivity"), so the default stays the one the figures were made with."""
+    """Each leg's speed is multiplied by ``1 + U(-a, a)``, redrawn every
+    ``motion_noise_tau_s`` [fork: a = 0.5]. Unequal legs make the heading drift while moving
+    forward."""
+    motion_noise_tau_s: float = 1.0
+    """Time between leg-noise redraws [s]: the noise is piecewise constant, redrawn at the
+    physics ticks (``dt_s / substeps``) where a new interval of this length starts, counted
+    from the swarm's reset; rounded to the nearest whole number of ticks (halves up, at least
+    one: :attr:`motion_noise_ticks`). The authors' ARGoS fork redraws every tick, 0.1 s
+    [fork]; 1 s (the default) is what the figures were made with. 0.1 s changes the Fig. 5
+    end state (docs/RESULTS.md, "Sensitivity") and draws ten times the numbers."""
     r_comm_m: float = 0.10
     """Communication range [m] [paper, ARGoS: 0.10 m]."""
     message_rate_hz: float = 2.0
@@ -186,9 +190,6 @@ class SwarmConfig:
                                         low_open=bound.low_open)
             object.__setattr__(self, name, value)
         object.__setattr__(self, "field", _field_or_error(self.field))
-        if self.motion_noise_redraw not in NOISE_REDRAWS:
-            raise ValueError(f"motion_noise_redraw must be one of {NOISE_REDRAWS}, "
-                             f"got {self.motion_noise_redraw!r}")
         if self.radio not in RADIO_MODELS:
             raise ValueError(f"radio must be one of {RADIO_MODELS}, got {self.radio!r}")
         if not isinstance(self.robot_integers, bool | np.bool_):
@@ -210,6 +211,16 @@ class SwarmConfig:
         """Broadcasts per robot per control step, ``message_rate_hz * dt_s`` (may be a
         fraction: at ``dt_s = 0.1`` and 2 Hz a robot broadcasts in one step of five)."""
         return per_step(self.message_rate_hz, self.dt_s)
+
+    @property
+    def physics_tick_s(self) -> float:
+        """One physics substep, ``dt_s / substeps`` [s]: the finest grain of time."""
+        return self.dt_s / self.substeps
+
+    @property
+    def motion_noise_ticks(self) -> int:
+        """``motion_noise_tau_s`` in whole physics ticks: the nearest (halves up), >= 1."""
+        return steps_of(self.motion_noise_tau_s, self.physics_tick_s)
 
     @property
     def turn_rate_radps(self) -> float:

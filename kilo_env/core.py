@@ -9,7 +9,8 @@ control step of every robot of every swarm:
    will broadcast;
 2. it runs its motion primitive for ``dt_s`` seconds in ``substeps`` physics substeps
    (:mod:`kilo_env.motion`; disk contacts, :mod:`kilo_env.contacts`, are resolved after every
-   substep, so bodies never overlap); the plane is unbounded;
+   substep, so bodies never overlap; the leg noise is redrawn at the substeps where a new
+   ``motion_noise_tau_s`` interval starts); the plane is unbounded;
 3. it senses: a noisy light reading (:mod:`kilo_env.sensing`), and the messages of robots
    within ``r_comm_m`` (:mod:`kilo_env.pairs`) that got through, each with the sender's
    estimate, its signal and a noisy distance estimate in mm (:mod:`kilo_env.messages`).
@@ -56,6 +57,7 @@ class SwarmSim:
     pos            (B, N, 2)    true positions [m]
     heading        (B, N)       true headings [rad]
     leg_gain       (B, N, 2)    fixed per-robot calibration factor of each leg
+    leg_noise      (B, N, 2)    current leg noise U(-a, a), held ``motion_noise_tau_s``
     estimate       (B, N)       on-board estimate [sensor units]
     sample_count   (B, N)       samples in the running mean of own samples
     signal         (B, N)       symbol broadcast with the messages
@@ -110,6 +112,7 @@ class SwarmSim:
         self.pos = np.zeros((b, n, 2))
         self.heading = np.zeros((b, n))
         self.leg_gain = np.ones((b, n, 2))
+        self.leg_noise = np.zeros((b, n, 2))
         self.estimate = np.zeros((b, n))
         self.sample_count = np.zeros((b, n), dtype=np.int64)
         self.signal = np.zeros((b, n), dtype=np.int64)
@@ -179,6 +182,7 @@ class SwarmSim:
         self.heading[idx] = rng.uniform(-np.pi, np.pi, size=(m, self.n_robots))
         gain = 1.0 + cfg.calibration_spread * rng.standard_normal((m, self.n_robots, 2))
         self.leg_gain[idx] = np.clip(gain, 0.2, 2.0)
+        self.leg_noise[idx] = 0.0  # redrawn at the first tick (a new interval starts there)
         self.sample_count[idx] = 0
         self.signal[idx] = 0
         self.last_action[idx] = 0
@@ -302,7 +306,7 @@ class SwarmSim:
             self._update_estimates(a[..., 1])
             self.signal[:] = a[..., 2]
             self.heading = motion.drive(self.config, self.pos, self.heading, a[..., 0],
-                                        self.leg_gain, unoise)
+                                        self.leg_gain, self.leg_noise, unoise, self.steps)
             self.last_action[:] = a
         self.steps += 1
         self._sense_light(None, lnoise)
@@ -316,9 +320,10 @@ class SwarmSim:
     # The one order of the draws, both backends: per step motion noise, light noise, then per
     # message (2 per link: i -> j for every link, then j -> i) loss, then distance noise.
     def _draw_step_noise(self) -> tuple[np.ndarray, np.ndarray]:
-        """A step's first draws: per-leg motion noise ``U(-a, a)`` ``(B, N, R, 2)`` (``R``:
-        1, or one per substep with ``motion_noise_redraw="substep"``), then the light noise
-        ``(B, N)``."""
+        """A step's first draws: the per-leg motion noise candidates ``U(-a, a)``
+        ``(B, N, R, 2)`` (``R = motion.noise_draws(config)``, the same every step: a swarm
+        uses those its redraws in this step need, in tick order, and the rest go unused),
+        then the light noise ``(B, N)``."""
         cfg, b, n = self.config, self.n_swarms, self.n_robots
         unoise = self.rng.uniform(-cfg.motion_noise, cfg.motion_noise,
                                   size=(b, n, motion.noise_draws(cfg), 2))
@@ -344,7 +349,8 @@ class SwarmSim:
             self._step_params = plain(stepper.step_params(self.config))
         links = self.links
         st = stepper.StepState(a, self.estimate, self.light, self.heard_count, self.heard_sum,
-                               self.sample_count, self.pos, self.heading, self.leg_gain, unoise,
+                               self.sample_count, self.pos, self.heading, self.leg_gain,
+                               self.leg_noise, unoise, self.steps,
                                self.signal, self.last_action,
                                np.asarray(links.i, dtype=np.int64),
                                np.asarray(links.j, dtype=np.int64), self._links_pos)

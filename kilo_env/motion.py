@@ -1,10 +1,19 @@
 """The leg drive: how each robot moves under its motion primitive in one control step.
 
 Owns: the numpy reference :func:`drive` (differential leg drive with per-robot calibration
-and leg noise redrawn every step or every substep, ``substeps`` exact arcs, contacts resolved
-after every substep),
+and piecewise-constant leg noise, ``substeps`` exact arcs, contacts resolved after every
+substep), the leg-noise schedule (:func:`noise_draws`, :func:`redraw_slots`),
 :class:`MotionParams` and the numba kernels :func:`swarm_velocities` / :func:`substep` (one
 swarm; the step driver resolves contacts between substeps as :func:`drive` does).
+
+The leg noise: each robot's two leg factors ``U(-a, a)`` (``SwarmConfig.motion_noise``) hold
+for ``T = SwarmConfig.motion_noise_ticks`` physics ticks (``motion_noise_tau_s`` rounded to
+whole ticks) and are redrawn at the ticks ``t`` with ``t % T == 0``, ``t`` counted from the
+swarm's reset (tick ``steps * substeps + sub`` of substep ``sub``; a reset starts a new
+interval). The current factors persist across control steps (``SwarmSim.leg_noise``). Every
+step draws ``R = noise_draws(cfg)`` candidates per robot, the most redraws any step can hold;
+a swarm uses the first of them that its redraws in the step need, in tick order, and the rest
+go unused (a fixed draw count per step, whatever the phase of each swarm).
 """
 
 from __future__ import annotations
@@ -26,12 +35,14 @@ class MotionParams(NamedTuple):
     wheelbase: float
     h: float  # substep [s]
     substeps: int
+    noise_ticks: int  # ticks between leg-noise redraws (SwarmConfig.motion_noise_ticks)
 
 
 def params(cfg) -> MotionParams:
     """The leg drive parameters of a :class:`~kilo_env.config.SwarmConfig`."""
     return MotionParams(float(cfg.forward_speed_mps), float(cfg.turn_rate_radps * cfg.wheelbase_m),
-                        float(cfg.wheelbase_m), float(cfg.dt_s / cfg.substeps), int(cfg.substeps))
+                        float(cfg.wheelbase_m), float(cfg.physics_tick_s), int(cfg.substeps),
+                        int(cfg.motion_noise_ticks))
 
 
 def _legs(cfg, motion: np.ndarray, leg_gain: np.ndarray, noise: np.ndarray):
@@ -49,21 +60,38 @@ def _legs(cfg, motion: np.ndarray, leg_gain: np.ndarray, noise: np.ndarray):
 
 
 def noise_draws(cfg) -> int:
-    """Leg-noise draws per robot and control step: 1, or one per substep
-    (``motion_noise_redraw="substep"``)."""
-    return int(cfg.substeps) if cfg.motion_noise_redraw == "substep" else 1
+    """Leg-noise candidates drawn per robot and control step: the most interval starts that
+    ``substeps`` consecutive ticks can hold, ``ceil(substeps / motion_noise_ticks)`` (1 by
+    default; ``substeps`` when the noise is redrawn every tick)."""
+    return -(-int(cfg.substeps) // int(cfg.motion_noise_ticks))
+
+
+def redraw_slots(cfg, steps: np.ndarray) -> np.ndarray:
+    """``(B, substeps)``: at each substep of the step that swarms at ``steps`` control steps
+    since their reset now take, the index (into this step's ``noise_draws(cfg)`` candidates)
+    of the leg noise redrawn there, or -1 where the current noise holds."""
+    ticks = np.asarray(steps, dtype=np.int64)[:, None] * cfg.substeps + np.arange(cfg.substeps)
+    starts = ticks % cfg.motion_noise_ticks == 0
+    return np.where(starts, np.cumsum(starts, axis=1) - 1, -1)
 
 
 def drive(cfg, pos: np.ndarray, heading: np.ndarray, motion: np.ndarray, leg_gain: np.ndarray,
-          unoise: np.ndarray) -> np.ndarray:
+          leg_noise: np.ndarray, unoise: np.ndarray, steps: np.ndarray) -> np.ndarray:
     """Move every robot one control step (``pos`` in place); returns the new heading.
-    ``unoise``: the per-leg noise ``U(-a, a)`` ``(B, N, R, 2)``, ``R = noise_draws(cfg)``:
-    one draw for the whole step, or one per substep (numpy reference)."""
-    h = cfg.dt_s / cfg.substeps
-    v, omega, turning, safe_omega = _legs(cfg, motion, leg_gain, unoise[..., 0, :])
+    ``leg_noise``: the current per-leg noise ``(B, N, 2)``, redrawn in place from the
+    candidates ``unoise`` ``(B, N, R, 2)``, ``R = noise_draws(cfg)``, where
+    :func:`redraw_slots` of ``steps`` (control steps since each swarm's reset) says (numpy
+    reference)."""
+    h = cfg.physics_tick_s
+    slots = redraw_slots(cfg, steps)
+    v = omega = turning = safe_omega = None
     for sub in range(cfg.substeps):
-        if sub > 0 and unoise.shape[-2] > 1:
-            v, omega, turning, safe_omega = _legs(cfg, motion, leg_gain, unoise[..., sub, :])
+        col = slots[:, sub]
+        new = np.flatnonzero(col >= 0)
+        if new.size:
+            leg_noise[new] = unoise[new, :, col[new]]
+        if new.size or sub == 0:
+            v, omega, turning, safe_omega = _legs(cfg, motion, leg_gain, leg_noise)
         th0 = heading
         th1 = th0 + omega * h
         arc = v / safe_omega
@@ -77,9 +105,9 @@ def drive(cfg, pos: np.ndarray, heading: np.ndarray, motion: np.ndarray, leg_gai
 
 
 @njit(cache=True, inline="always")
-def swarm_velocities(s, prm, actions, leg_gain, unoise, r, v_lin, omega, arc, turning):
+def swarm_velocities(s, prm, actions, leg_gain, leg_noise, v_lin, omega, arc, turning):
     """Speed, turn rate and arc radius of every robot of swarm ``s`` with the leg noise
-    ``unoise[s, :, r]``."""
+    ``leg_noise[s]``."""
     for k in range(leg_gain.shape[1]):
         m = actions[s, k, 0]
         if m == 1:
@@ -94,8 +122,8 @@ def swarm_velocities(s, prm, actions, leg_gain, unoise, r, v_lin, omega, arc, tu
         else:
             l0 = 0.0
             l1 = 0.0
-        l0 = l0 * (leg_gain[s, k, 0] * (1.0 + unoise[s, k, r, 0]))
-        l1 = l1 * (leg_gain[s, k, 1] * (1.0 + unoise[s, k, r, 1]))
+        l0 = l0 * (leg_gain[s, k, 0] * (1.0 + leg_noise[s, k, 0]))
+        l1 = l1 * (leg_gain[s, k, 1] * (1.0 + leg_noise[s, k, 1]))
         v_lin[k] = (l0 + l1) / 2.0
         om = (l1 - l0) / prm.wheelbase
         omega[k] = om

@@ -41,7 +41,8 @@ class StepParams(NamedTuple):
 
 
 class StepState(NamedTuple):
-    """The arrays of one step: read, written in place (pos, signal, last_action, links_pos)."""
+    """The arrays of one step: read, written in place (pos, leg_noise, signal, last_action,
+    links_pos)."""
 
     actions: np.ndarray  # (B, N, 3) int64
     estimate: np.ndarray
@@ -52,7 +53,9 @@ class StepState(NamedTuple):
     pos: np.ndarray
     heading: np.ndarray
     leg_gain: np.ndarray
-    unoise: np.ndarray  # (B, N, R, 2) per-leg motion noise U(-a, a), R draws per step
+    leg_noise: np.ndarray  # (B, N, 2) the current per-leg motion noise, redrawn in place
+    unoise: np.ndarray  # (B, N, R, 2) this step's leg-noise candidates (motion.noise_draws)
+    steps: np.ndarray  # (B,) int64 control steps since each swarm's reset
     signal: np.ndarray
     last_action: np.ndarray
     links_i: np.ndarray  # the current links (flat, sorted) ...
@@ -131,13 +134,21 @@ def _step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, stats, link_c
                 prm.seed_slack2 if built else -1.0)  # links found elsewhere: no superset
         for k in range(n):
             th[k] = st.heading[s, k]
-        redraw = st.unoise.shape[2] > 1  # a leg-noise draw per substep
-        swarm_velocities(s, prm.motion, st.actions, st.leg_gain, st.unoise, 0, v_lin, omega,
-                         arc, turning)
+        # the leg-noise schedule of motion.redraw_slots: a redraw where a tick interval starts
+        phase = (st.steps[s] * prm.motion.substeps) % prm.motion.noise_ticks
+        slot = 0
         for sub in range(prm.motion.substeps):
-            if redraw and sub > 0:
-                swarm_velocities(s, prm.motion, st.actions, st.leg_gain, st.unoise, sub, v_lin,
+            if phase == 0:
+                for k in range(n):
+                    st.leg_noise[s, k, 0] = st.unoise[s, k, slot, 0]
+                    st.leg_noise[s, k, 1] = st.unoise[s, k, slot, 1]
+                slot += 1
+            if phase == 0 or sub == 0:
+                swarm_velocities(s, prm.motion, st.actions, st.leg_gain, st.leg_noise, v_lin,
                                  omega, arc, turning)
+            phase += 1
+            if phase == prm.motion.noise_ticks:
+                phase = 0
             substep(sub, prm.motion, p, th, v_lin, omega, arc, turning, th_prev, sin_prev,
                     cos_prev)
             ncand, built, stamp, ints, floats = resolve_one(p, cp, ncand, built, stamp, ints,

@@ -25,6 +25,7 @@ STATE = (
     "pos",
     "heading",
     "leg_gain",
+    "leg_noise",
     "estimate",
     "sample_count",
     "signal",
@@ -115,9 +116,9 @@ def test_forward_speed_exact_without_noise():
     assert sim.config.forward_speed_mps == pytest.approx(0.01)  # docs/SOURCES.md: ~1 cm/s
 
 
-def _forward_spread(redraw):
+def _forward_spread(tau_s):
     # 2000 one-robot swarms: robots can never collide.
-    sim = make_sim(n_swarms=2000, n_robots=1, seed=1, motion_noise_redraw=redraw)
+    sim = make_sim(n_swarms=2000, n_robots=1, seed=1, motion_noise_tau_s=tau_s)
     speeds, turns = [], []
     for _ in range(10):
         p0, h0 = sim.pos.copy(), sim.heading.copy()
@@ -128,9 +129,9 @@ def _forward_spread(redraw):
     return np.concatenate(speeds).ravel(), np.concatenate(turns).ravel()
 
 
-@pytest.mark.parametrize("redraw", ["substep", "step"])
-def test_forward_speed_with_default_noise_is_about_1_cm_per_s(redraw):
-    speeds, turns = _forward_spread(redraw)
+@pytest.mark.parametrize("tau_s", [0.1, 1.0, 3.0])
+def test_forward_speed_with_default_noise_is_about_1_cm_per_s(tau_s):
+    speeds, turns = _forward_spread(tau_s)
     assert speeds.mean() == pytest.approx(0.01, rel=0.03)
     # robots differ and the legs are noisy: speeds spread, headings drift while moving
     assert speeds.std() > 0.0008

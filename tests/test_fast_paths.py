@@ -23,7 +23,7 @@ from kilo_env.reward import REWARD_TERMS, in_giant_component, reward_shares
 
 pytestmark = pytest.mark.skipif(not kb.HAVE_NUMBA, reason="numba is not installed")
 
-STATE = ("pos", "heading", "leg_gain", "estimate", "sample_count", "signal", "light",
+STATE = ("pos", "heading", "leg_gain", "leg_noise", "estimate", "sample_count", "signal", "light",
          "light_prev", "last_action", "steps", "heard_count", "heard_sum", "nb_mask",
          "nb_dist_mm", "nb_estimate", "nb_signal")
 RTOL = 1e-9

@@ -104,7 +104,7 @@ def test_negative_zero_is_stored_as_positive_zero(name):
     assert value == 0.0 and math.copysign(1.0, value) == 1.0
 
 
-CHOICE_FIELDS = {"radio": str, "motion_noise_redraw": str, "robot_integers": bool}
+CHOICE_FIELDS = {"radio": str, "robot_integers": bool}
 """The non-numeric SwarmConfig fields besides ``field`` (checked against their choices)."""
 
 

@@ -86,7 +86,7 @@ def test_robot_integers_deliver_what_the_payload_carries():
 
 
 @pytest.mark.parametrize("cfg", [{"radio": "crowded"}, {"radio_edge_start": 0.6},
-                                 {"motion_noise_redraw": "substep"},
+                                 {"motion_noise_tau_s": 0.1}, {"motion_noise_tau_s": 2.5},
                                  {"robot_integers": True, "radio": "crowded"}])
 def test_both_backends_give_the_same_trajectories(cfg):
     sims = [SwarmSim(SwarmConfig(n_robots=30, **cfg), n_swarms=3, backend=b)
@@ -106,7 +106,7 @@ def test_both_backends_give_the_same_trajectories(cfg):
 
 
 @pytest.mark.parametrize("bad", [{"radio": "mesh"}, {"radio": None}, {"radio_edge_start": 1.5},
-                                 {"motion_noise_redraw": "tick"},
+                                 {"motion_noise_tau_s": 0.0},
                                  {"radio_edge_start": -0.1}, {"robot_integers": "yes"}])
 def test_bad_radio_settings_are_named(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):

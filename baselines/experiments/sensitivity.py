@@ -12,8 +12,11 @@ distance rule       nearest / last                        paper / firmware
 radio               independent / crowded                 kilolib carrier sense / ARGoS
 range ``r_comm_m``  0.10 / 0.11 / 0.12 m                  paper, ARGoS / Kilobot spread
 estimate weights    paper (Eq. 1) / firmware              paper / firmware
-leg-noise redraw    step / substep                        this project / authors' fork
+leg-noise redraw    every 1 s / every 0.1 s tick          this project / authors' fork
 =================== ===================================== ==============================
+
+The leg-noise choice is ``motion_noise_tau_s`` (1 s / 0.1 s); its conditions keep the
+"substep" names of the published results (at ``dt_s = 1`` the same trajectories).
 
 ``run_sensitivity`` returns one row per condition (means and standard deviations over the
 runs); :func:`write_sensitivity` writes ``sensitivity.csv``, ``sensitivity.json`` and a
@@ -61,14 +64,14 @@ CONDITIONS: tuple[Condition, ...] = (
     Condition("range 11 cm", env={"r_comm_m": 0.11}),
     Condition("range 12 cm", env={"r_comm_m": 0.12}),
     Condition("firmware weights", paper={"weights": "firmware"}),
-    Condition("substep leg noise", env={"motion_noise_redraw": "substep"}),
+    Condition("substep leg noise", env={"motion_noise_tau_s": 0.1}),
     Condition("last + firmware weights", paper={"distance_rule": "last", "weights": "firmware"}),
     Condition("last + crowded", env={"radio": "crowded"}, paper={"distance_rule": "last"}),
-    Condition("last + substep noise", env={"motion_noise_redraw": "substep"},
+    Condition("last + substep noise", env={"motion_noise_tau_s": 0.1},
               paper={"distance_rule": "last"}),
     Condition("last + 12 cm", env={"r_comm_m": 0.12}, paper={"distance_rule": "last"}),
     Condition("last + firmware weights + substep noise",
-              env={"motion_noise_redraw": "substep"},
+              env={"motion_noise_tau_s": 0.1},
               paper={"distance_rule": "last", "weights": "firmware"}),
 )
 """The conditions of the study (the first is the default configuration)."""
