@@ -139,11 +139,11 @@ def test_forward_speed_with_default_noise_is_about_1_cm_per_s(tau_s):
     assert abs(turns.mean()) < 0.02  # no systematic drift to one side
 
 
-def test_leg_noise_redrawn_every_substep_averages_within_the_step():
-    """Ten independent draws per second (the fork's tick) turn a robot's heading less in one
-    second than one draw held for the whole second: by about sqrt(10) for the noise part."""
-    _, turns_sub = _forward_spread("substep")
-    _, turns_step = _forward_spread("step")
+def test_leg_noise_redrawn_every_tick_averages_within_the_step():
+    """Ten independent draws per second (the fork's 0.1 s tick) turn a robot's heading less in
+    one second than one draw held for the whole second: by about sqrt(10) for the noise part."""
+    _, turns_sub = _forward_spread(0.1)
+    _, turns_step = _forward_spread(1.0)
     assert turns_sub.std() < 0.75 * turns_step.std()
 
 
