@@ -80,9 +80,9 @@ SWARM_BOUNDS: dict[str, Bound] = {
                                 "10 % [Kilosim]; the leg factors are clipped to 0.2..2 anyway"),
     "motion_noise": Bound(0.0, 1.0, False, "0.5 [fork]; > 1 would reverse a leg"),
     "motion_noise_tau_s": Bound(0.0, 1e5, True,
-                                "1 s (the figures), 0.1 s [fork: every tick]; at most one "
-                                "physics tick is every tick, 1e5 s outlasts any episode (one "
-                                "draw per episode)"),
+                                "1 s (the figures), 0.1 s [fork: every tick]; anything up "
+                                "to one physics tick means every tick; 1e5 s outlasts any "
+                                "episode (one draw per episode)"),
     "p_success": Bound(0.0, 1.0, False, "a probability"),
     "radio_edge_start": Bound(0.0, 1.0, False, "a fraction of r_comm_m; 1 = no edge loss"),
     "distance_noise_mm": Bound(0.0, 1000.0, False, "2 mm [K12]; a 1 m error is meaningless"),
