@@ -36,7 +36,7 @@ from kilo_env.timing import per_step
 
 NOISE_REDRAWS = ("step", "substep")
 """The values of ``SwarmConfig.motion_noise_redraw``."""
-RADIO_MODELS = ("independent", "crowded")
+RADIO_MODELS = ("independent", "crowded", "csma", "aloha")
 """The values of ``SwarmConfig.radio`` (described in ``kilo_env.messages``)."""
 
 
@@ -83,6 +83,10 @@ SWARM_BOUNDS: dict[str, Bound] = {
     "motion_noise": Bound(0.0, 1.0, False, "0.5 [fork]; > 1 would reverse a leg"),
     "p_success": Bound(0.0, 1.0, False, "a probability"),
     "radio_edge_start": Bound(0.0, 1.0, False, "a fraction of r_comm_m; 1 = no edge loss"),
+    "message_drop_prob": Bound(0.0, 1.0, False, "a probability"),
+    "radio_tick_s": Bound(1e-3, 1.0, False,
+                          "0.1 s [ARGoS examples]; 1 ms (finer than any ARGoS run) .. 1 s (one "
+                          "tick a control step)"),
     "distance_noise_mm": Bound(0.0, 1000.0, False, "2 mm [K12]; a 1 m error is meaningless"),
     "min_distance_mm": Bound(0.0, 1000.0, False, "33 mm (touching) [K12]"),
     "light_noise": Bound(0.0, LIGHT_MAX, False,
@@ -142,11 +146,29 @@ class SwarmConfig:
     p_success: float = 0.8
     """Probability that one message from a robot in range is received [Kilombo examples: 0.8]."""
     radio: str = "independent"
-    """The radio model (``kilo_env.messages``): ``"independent"`` (every broadcast gets through
-    with ``p_success``; the default, since a Kilobot's carrier sense with back-off keeps
-    collisions rare at ~2 messages a second [K12, kilolib]) or ``"crowded"`` (a broadcast
-    succeeds with ``p_success / (k + 1)``, ``k`` the other robots in range of the sender
-    [ARGoS Kilobot plugin])."""
+    """The radio model (``kilo_env.messages`` gives the details and sources):
+
+    - ``"independent"`` (the default): every broadcast is received with ``p_success``,
+      independently; a Kilobot's carrier sense keeps collisions rare at ~2 messages a second
+      [K12, kilolib].
+    - ``"crowded"``: the ARGoS Kilobot medium, tick by tick (``radio_tick_s``): a robot whose
+      send is due tries every tick until it gets through; among ``k`` other robots in range
+      trying in the same tick it gets through with ``1 / (k + 1)``, and then each robot in
+      range receives it unless dropped with ``message_drop_prob`` [ARGoS].
+    - ``"csma"``: the Kilobot's own MAC: carrier sense with random back-off, ~4.4 ms of
+      airtime a message; a broadcast is lost to a receiver with ``1 - p_success`` or when it
+      overlaps one from a robot the sender cannot hear (a hidden terminal) [K12, kilolib].
+    - ``"aloha"``: ``p_success / (k + 1)`` per broadcast, ``k`` every robot in range of the
+      sender, a failure final (this project's former ``"crowded"``; no source does this: a
+      pessimistic bound)."""
+    message_drop_prob: float = 0.0
+    """``radio="crowded"``: probability that a receiver drops a message that got through the
+    channel [ARGoS: the medium's ``message_drop_prob``, default 0]."""
+    radio_tick_s: float = 0.1
+    """``radio="crowded"``: the ARGoS tick, in which the medium resolves who sends [s] ([ARGoS]:
+    its Kilobot examples run 10 ticks a second; its kilolib counts 31 ``kilo_ticks`` a second,
+    so 1/31 s is the tick at which its robot clock is exact); rounded to a whole number of ticks
+    per control step (at least 1)."""
     radio_edge_start: float = 1.0
     """Fraction of ``r_comm_m`` beyond which a broadcast's success falls linearly to 0 at
     ``r_comm_m``; 1 = no edge loss (the default: no source gives the shape)."""

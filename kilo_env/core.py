@@ -16,8 +16,8 @@ control step of every robot of every swarm:
 
 Nothing here loops over robots in Python. All randomness comes from one seeded
 ``numpy.random.Generator``, drawn by numpy in one order for both backends (see
-:meth:`SwarmSim._draw_step_noise`): motion noise, light noise, then per message the loss and
-the distance noise.
+:meth:`SwarmSim._draw_step_noise`): motion noise, light noise, then (``radio="crowded"``
+only) the ARGoS contention draws, then per message the loss and the distance noise.
 
 Two backends (:mod:`kilo_env.backend`): ``numpy`` runs the stages' reference functions one
 after another; ``numba`` runs their kernels in one compiled call per step
@@ -69,6 +69,8 @@ class SwarmSim:
     nb_dist_mm     (B, N, K)    distance estimates of the K nearest heard neighbours [mm]
     nb_estimate    (B, N, K)    their estimates [sensor units]
     nb_signal      (B, N, K)    their signals
+    tx_wait        (B, N)       ``radio="crowded"``: ARGoS ticks until the robot's next send
+                                is due (<= 0: due, still contending); 0 after reset
     links          Pairs        true pairs closer than ``r_comm_m`` (flat indices; empty
                                 before the first reset)
     fields         FieldBatch   every swarm's light field (its own ground truth)
@@ -123,13 +125,14 @@ class SwarmSim:
         self.nb_dist_mm = np.zeros((b, n, k))
         self.nb_estimate = np.zeros((b, n, k))
         self.nb_signal = np.zeros((b, n, k), dtype=np.int64)
+        self.tx_wait = np.zeros((b, n), dtype=np.int64)
         empty = np.zeros(0, dtype=np.intp)
         self.links = Pairs(empty, empty, np.zeros(0))  # all robots at the origin until reset
         self.action_nvec = np.array([N_MOTIONS, N_UPDATES, config.n_signals], dtype=np.int64)
         self._links_pos = np.full((b, n, 2), np.nan)  # the positions self.links were found at
         self._step_params: tuple | None = None  # plain(stepper.StepParams), made at the first step
         self._message_params = plain(messages.params(config))
-        self._no_degrees = np.zeros(0, dtype=np.int64)  # the default radio reads no degrees
+        self._no_radio = (messages.NO_INPUT,) * 3  # the default radio reads no inputs
         self._contact_stats = np.zeros(len(CONTACT_STATS), dtype=np.int64)
         self._true_light = np.zeros((b, n))  # the noise-free field of the last light reading
         self._all_swarms = np.arange(b)
@@ -183,6 +186,7 @@ class SwarmSim:
         self.signal[idx] = 0
         self.last_action[idx] = 0
         self.steps[idx] = 0
+        self.tx_wait[idx] = 0  # every robot's first send is due at once, as ARGoS starts them
         resolve_contacts(pos, cfg.radius_m, backend=self.backend)
         self.pos[idx] = pos
         self._sense_light(idx, self._draw_light_noise(m))
@@ -313,8 +317,9 @@ class SwarmSim:
         self.step(a, validated=True)
 
     # ------------------------------------------------------------------ randomness
-    # The one order of the draws, both backends: per step motion noise, light noise, then per
-    # message (2 per link: i -> j for every link, then j -> i) loss, then distance noise.
+    # The one order of the draws, both backends: per step motion noise, light noise, then
+    # (radio="crowded" only) one contention draw per ARGoS tick and robot, then per message
+    # (2 per link: i -> j for every link, then j -> i) loss, then distance noise.
     def _draw_step_noise(self) -> tuple[np.ndarray, np.ndarray]:
         """A step's first draws: per-leg motion noise ``U(-a, a)`` ``(B, N, R, 2)`` (``R``:
         1, or one per substep with ``motion_noise_redraw="substep"``), then the light noise
@@ -327,6 +332,11 @@ class SwarmSim:
     def _draw_light_noise(self, m: int) -> np.ndarray:
         """Standard normal light noise of ``m`` swarms, ``(m, N)``."""
         return self.rng.standard_normal((m, self.n_robots))
+
+    def _draw_contention(self, n_flat: int) -> np.ndarray:
+        """``radio="crowded"``: ``U(0, 1)`` draws ``(T, n_flat)``, one per ARGoS tick of the step
+        and robot of the swarms delivered to (:func:`kilo_env.messages.contend_numpy`)."""
+        return self.rng.uniform(size=(self._message_params[10], n_flat))
 
     def _draw_message_noise(self, n_messages: int) -> tuple[np.ndarray, np.ndarray]:
         """Per message: ``U(0, 1)`` loss draws, then standard normal distance noise."""
@@ -379,19 +389,18 @@ class SwarmSim:
             self._links_pos[:] = self.pos
         self.links = links if swarms is None else pairs_within(self.pos, r_comm,
                                                                backend=self.backend)
+        radio = self._radio_inputs(idx, links)
         u, g = self._draw_message_noise(2 * links.n)
         prm, k = self._message_params, self.max_neighbours
         names = messages.Tables._fields
         est = messages.payload_estimates(
             self.config, self.estimate if swarms is None else self.estimate[idx])
-        deg = (self._no_degrees if messages.simple(prm)
-               else messages.sender_degrees(links, len(idx) * self.n_robots))
         if self.backend == "numba":
             if swarms is None:  # the kernel writes the tables in place
                 tables = (self.heard_count, self.heard_sum, self.nb_mask, self.nb_dist_mm,
                           self.nb_estimate, self.nb_signal)  # messages.Tables, as a plain tuple
                 threads = min(_backend.get_threads(), self.n_swarms)
-                args = (links.i, links.j, links.dist, u, g, prm, est, self.signal, tables, deg)
+                args = (links.i, links.j, links.dist, u, g, prm, est, self.signal, tables, radio)
                 if threads < 2:
                     messages.deliver_kernel(*args)
                 else:
@@ -399,11 +408,36 @@ class SwarmSim:
                 return
             tables = messages.empty_tables(len(idx), self.n_robots, k)
             messages.deliver_kernel(links.i, links.j, links.dist, u, g, prm, est,
-                                    self.signal[idx], tables, deg)
+                                    self.signal[idx], tables, radio)
         else:
-            tables = messages.deliver_numpy(links, u, g, prm, est, self.signal[idx], k, deg)
+            tables = messages.deliver_numpy(links, u, g, prm, est, self.signal[idx], k, radio)
         for name, values in zip(names, tables, strict=True):
             getattr(self, name)[idx] = values
+
+    def _radio_inputs(self, idx: np.ndarray, links: Pairs) -> tuple:
+        """The radio model's inputs for swarms ``idx`` (:class:`kilo_env.messages.RadioInputs`
+        as a plain tuple); ``radio="crowded"`` draws its contention here and advances
+        ``tx_wait`` by one step of ARGoS ticks."""
+        prm = self._message_params
+        if messages.simple(prm):
+            return self._no_radio
+        model, n_flat, none = prm[3], len(idx) * self.n_robots, messages.NO_INPUT
+        numba = self.backend == "numba"
+        if model == messages.CROWDED:
+            ut = self._draw_contention(n_flat)
+            wait = self.tx_wait[idx].reshape(-1)
+            step = messages.contend_kernel if numba else messages.contend_numpy
+            sent, wait = step(np.asarray(links.i, np.int64), np.asarray(links.j, np.int64),
+                              wait, ut, prm[11])
+            self.tx_wait[idx] = wait.reshape(len(idx), self.n_robots)
+            return (none, sent, none)
+        deg = messages.sender_degrees(links, n_flat)
+        if model == messages.CSMA:
+            common = (messages.common_neighbours_kernel(np.asarray(links.i, np.int64),
+                                                        np.asarray(links.j, np.int64), n_flat)
+                      if numba else messages.common_neighbours_numpy(links, n_flat))
+            return (deg, none, common)
+        return (deg, none, none)
 
     # ------------------------------------------------------------------ truth
     def _field_values(self, swarms: np.ndarray | None = None) -> np.ndarray:

@@ -1,14 +1,17 @@
-"""The radio models (kilo_env.messages): crowding, edge loss and the robot's integer payloads,
-the same on both backends, and the message rate in Hz at every dt_s."""
+"""The radio models (kilo_env.messages): the ARGoS medium (crowded), the Kilobot's carrier
+sense (csma), the per-broadcast crowding bound (aloha), edge loss and the robot's integer
+payloads, the same on both backends, and the message rate in Hz at every dt_s."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
+from kilo_env import messages
 from kilo_env.actions import Motion
 from kilo_env.config import SwarmConfig
 from kilo_env.core import SwarmSim
+from kilo_env.pairs import Pairs, pairs_within
 from kilo_env.payload import ESTIMATE_SCALE
 
 
@@ -33,8 +36,8 @@ def _hear_rates(sim, steps=300):
     return heard / steps
 
 
-def test_crowded_radio_hears_each_sender_with_p_over_k_plus_1():
-    sim = _grid_sim(radio="crowded", p_success=0.8)
+def test_aloha_radio_hears_each_sender_with_p_over_k_plus_1():
+    sim = _grid_sim(radio="aloha", p_success=0.8)
     rates = _hear_rates(sim)
     li, lj = sim.links.i, sim.links.j
     n_flat = sim.n_swarms * sim.n_robots
@@ -85,9 +88,13 @@ def test_robot_integers_deliver_what_the_payload_carries():
         assert np.array_equal(q, np.rint(q))
 
 
-@pytest.mark.parametrize("cfg", [{"radio": "crowded"}, {"radio_edge_start": 0.6},
+@pytest.mark.parametrize("cfg", [{"radio": "aloha"}, {"radio": "crowded"}, {"radio": "csma"},
+                                 {"radio": "crowded", "message_drop_prob": 0.3,
+                                  "radio_edge_start": 0.7},
+                                 {"radio": "csma", "radio_edge_start": 0.6},
+                                 {"radio_edge_start": 0.6},
                                  {"motion_noise_redraw": "substep"},
-                                 {"robot_integers": True, "radio": "crowded"}])
+                                 {"robot_integers": True, "radio": "aloha"}])
 def test_both_backends_give_the_same_trajectories(cfg):
     sims = [SwarmSim(SwarmConfig(n_robots=30, **cfg), n_swarms=3, backend=b)
             for b in ("numpy", "numba")]
@@ -101,13 +108,16 @@ def test_both_backends_give_the_same_trajectories(cfg):
             s.step(a)
     a, b = sims
     for name in ("pos", "estimate", "light", "heard_count", "heard_sum", "nb_mask",
-                 "nb_dist_mm", "nb_estimate", "nb_signal"):
+                 "nb_dist_mm", "nb_estimate", "nb_signal", "tx_wait"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
 
 
 @pytest.mark.parametrize("bad", [{"radio": "mesh"}, {"radio": None}, {"radio_edge_start": 1.5},
-                                 {"motion_noise_redraw": "tick"},
-                                 {"radio_edge_start": -0.1}, {"robot_integers": "yes"}])
+                                 {"motion_noise_redraw": "tick"}, {"radio": "Crowded"},
+                                 {"radio_edge_start": -0.1}, {"robot_integers": "yes"},
+                                 {"message_drop_prob": 1.5}, {"message_drop_prob": -0.1},
+                                 {"message_drop_prob": float("nan")}, {"radio_tick_s": 0.0},
+                                 {"radio_tick_s": 2.0}, {"radio_tick_s": "0.1"}])
 def test_bad_radio_settings_are_named(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         SwarmConfig(**bad)
@@ -121,3 +131,172 @@ def test_the_message_rate_is_in_hz_at_every_step():
         cfg = SwarmConfig(dt_s=dt, p_success=0.5)
         per_second.append(1.0 - (1.0 - cfg.p_heard) ** round(1.0 / dt))
     assert per_second[0] == pytest.approx(per_second[1]) == pytest.approx(0.75)
+
+
+# --------------------------------------------------------------------------- crowded (ARGoS)
+
+
+def _placed_sim(xy_m, backend="numpy", seed=0, n_swarms=1, **cfg):
+    """A swarm of ``len(xy_m)`` robots placed at ``xy_m`` (every swarm alike), not moving."""
+    n = len(xy_m)
+    sim = SwarmSim(SwarmConfig(n_robots=n, **cfg), n_swarms=n_swarms, backend=backend)
+    sim.reset(seed=seed)
+    sim.pos[:] = np.asarray(xy_m, dtype=float)
+    return sim
+
+
+def _contend_both(li, lj, wait, ut, interval):
+    out = [messages.contend_numpy(li, lj, wait, ut, interval),
+           messages.contend_kernel(li, lj, wait, ut, interval)]
+    assert all(np.array_equal(a, b) for a, b in zip(*out, strict=True))
+    return out[0]
+
+
+def test_argos_contention_by_hand():
+    """Three robots in range of each other, all due: per tick each gets through with
+    1 / (k + 1), k the other due robots; the rest retry at the next tick."""
+    li, lj = np.array([0, 0, 1]), np.array([1, 2, 2])
+    wait = np.zeros(3, np.int64)
+    ut = np.array([[0.30, 0.34, 0.90],   # k = 2: 1/3 -> robot 0 only (0.34 * 3 > 1)
+                   [0.00, 0.49, 0.51],   # robot 0 waits; k = 1: 1/2 -> robot 1
+                   [0.00, 0.00, 0.99],   # robot 2 alone among the due: gets through
+                   [0.99, 0.99, 0.99]])  # all waiting (interval 5)
+    sent, after = _contend_both(li, lj, wait, ut, 5)
+    assert sent.tolist() == [1, 1, 1]
+    assert after.tolist() == [1, 2, 3]  # ticks left: got through at ticks 0, 1, 2
+    # two robots due in the same tick with nobody in range: both get through at once
+    sent, after = _contend_both(np.zeros(0, np.int64), np.zeros(0, np.int64),
+                                np.zeros(2, np.int64), np.full((1, 2), 0.999), 5)
+    assert sent.tolist() == [1, 1] and after.tolist() == [4, 4]
+
+
+def test_argos_send_still_contending_at_the_end_of_a_step_goes_on_in_the_next():
+    li, lj = np.array([0]), np.array([1])
+    ut = np.full((3, 2), 0.9)  # k = 1: nobody gets through in this step
+    sent, wait = _contend_both(li, lj, np.zeros(2, np.int64), ut, 5)
+    assert sent.tolist() == [0, 0] and wait.tolist() == [0, 0]  # still due
+    ut = np.array([[0.1, 0.9], [0.9, 0.9], [0.9, 0.9]])
+    sent, wait = _contend_both(li, lj, wait, ut, 5)
+    assert sent.tolist() == [1, 1]  # robot 0 at tick 0, then robot 1 alone at tick 1
+    assert wait.tolist() == [2, 3]
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_crowded_lone_pair_hears_every_broadcast(backend):
+    """A lone pair: every send gets through (at worst a few ticks late), so each robot hears
+    the other in every step, with two sends a step at 2 Hz."""
+    sim = _placed_sim([[0.0, 0.0], [0.05, 0.0]], backend, radio="crowded", n_swarms=4)
+    heard = []
+    for _ in range(100):
+        sim.step(_stop(sim))
+        heard.append(sim.heard_count.copy())
+    assert np.mean(heard) >= 0.995
+    li, lj = np.array([0]), np.array([1])
+    sends, wait = 0, np.zeros(2, np.int64)
+    rng = np.random.default_rng(1)
+    for _ in range(200):  # the medium alone: two sends a second each, none lost
+        got, wait = messages.contend_numpy(li, lj, wait, rng.uniform(size=(10, 2)), 5)
+        sends += got.sum()
+    assert abs(sends / 200 / 2 - 2.0) <= 0.05
+
+
+def test_crowded_drop_probability_per_send():
+    """With ARGoS's message_drop_prob q and two sends a step, a lone pair hears its
+    neighbour in a step with 1 - q ** 2."""
+    sim = _placed_sim([[0.0, 0.0], [0.05, 0.0]], radio="crowded", message_drop_prob=0.5,
+                      n_swarms=20)
+    heard = 0.0
+    steps = 200
+    for _ in range(steps):
+        sim.step(_stop(sim))
+        heard += sim.heard_count.mean()
+    assert heard / steps == pytest.approx(1 - 0.5 ** 2, abs=0.03)
+
+
+def test_crowded_dense_patch_delays_but_hears_more_than_aloha():
+    """The start patch: the ARGoS channel carries about one send per tick per neighbourhood,
+    so sends queue (a delay) and a robot hears more of its neighbours than the per-broadcast
+    bound (aloha) but fewer than without contention."""
+    rates = {}
+    for radio in ("crowded", "aloha", "independent"):
+        sim = SwarmSim(SwarmConfig(n_robots=40, radio=radio, p_success=1.0), n_swarms=2)
+        sim.reset(seed=5)
+        heard = links = 0
+        for _ in range(30):
+            sim.step(_stop(sim))
+            heard += sim.heard_count.sum()
+            links += 2 * sim.links.n
+        rates[radio] = heard / links
+    assert rates["independent"] == 1.0
+    assert rates["aloha"] < 0.2 < rates["crowded"] < 0.9
+
+
+# --------------------------------------------------------------------------- csma
+
+
+def test_common_neighbours_by_hand_and_on_both_backends():
+    # a square 0-1-2-3 with the diagonal 0-2, and a pendant 4 on 3
+    pairs = [(0, 1), (0, 2), (0, 3), (1, 2), (2, 3), (3, 4)]
+    li, lj = (np.array(x) for x in zip(*pairs, strict=True))
+    links = Pairs(li, lj, np.zeros(len(pairs)))
+    want = [1, 2, 1, 1, 1, 0]  # 0-2 share 1 and 3; 0-1 share 2; ...
+    assert messages.common_neighbours_numpy(links, 5).tolist() == want
+    assert messages.common_neighbours_kernel(li, lj, 5).tolist() == want
+    rng = np.random.default_rng(2)
+    pos = rng.uniform(0, 0.4, size=(3, 60, 2))
+    links = pairs_within(pos, 0.1, backend="numpy")
+    assert np.array_equal(messages.common_neighbours_numpy(links, 180),
+                          messages.common_neighbours_kernel(links.i, links.j, 180))
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_csma_hidden_terminal_loses_what_overlaps(backend):
+    """A - B - C in a line, A and C out of each other's range: C is a hidden terminal for A's
+    broadcasts to B, which survive it with 1 - 2 r airtime; B's own broadcasts only risk the
+    carrier-sense miss window (B hears and is heard by both). One broadcast a step (20 Hz,
+    dt 0.05 s) so the per-broadcast probability shows."""
+    rate, dt = 20.0, 0.05
+    sim = _placed_sim([[0.0, 0.0], [0.08, 0.0], [0.16, 0.0]], backend, radio="csma",
+                      p_success=1.0, message_rate_hz=rate, dt_s=dt, n_swarms=50,
+                      radio_tick_s=0.05)
+    q_h = 1 - 2 * rate * messages.KILOBOT_AIRTIME_S
+    q_x = 1 - 2 * rate * messages.KILOBOT_CS_MISS_S
+    b_total = a_from_b = 0.0
+    steps = 300
+    for _ in range(steps):
+        sim.step(_stop(sim))
+        b_total += sim.heard_count[:, 1].mean()  # B hears A and C
+        a_from_b += sim.heard_count[:, 0].mean()
+    b_from_a = b_total / 2 / steps
+    assert b_from_a == pytest.approx(q_h * q_x, abs=0.015)  # 0.823
+    # A's only neighbour is B: nothing is hidden from B at A; only A itself may start with B
+    assert a_from_b / steps == pytest.approx(q_x, abs=0.01)
+
+
+def test_csma_in_the_start_patch_is_between_aloha_and_independent():
+    rates = {}
+    for radio in ("csma", "independent"):
+        sim = SwarmSim(SwarmConfig(n_robots=40, radio=radio), n_swarms=2)
+        sim.reset(seed=5)
+        heard = links = 0
+        for _ in range(30):
+            sim.step(_stop(sim))
+            heard += sim.heard_count.sum()
+            links += 2 * sim.links.n
+        rates[radio] = heard / links
+    p_heard = SwarmConfig().p_heard
+    assert rates["independent"] == pytest.approx(p_heard, abs=0.02)
+    assert 0.75 < rates["csma"] < rates["independent"] - 0.01
+
+
+def test_the_default_radio_draws_nothing_more():
+    """The independent radio keeps its draws: no contention draws, whatever the tick."""
+    a = SwarmSim(SwarmConfig(n_robots=20), backend="numpy")
+    b = SwarmSim(SwarmConfig(n_robots=20, radio_tick_s=0.01, message_drop_prob=0.5),
+                 backend="numpy")
+    for s in (a, b):
+        s.reset(seed=3)
+        for _ in range(5):
+            s.step(_stop(s))
+    assert np.array_equal(a.pos, b.pos) and np.array_equal(a.nb_dist_mm, b.nb_dist_mm)
+    assert a.rng.uniform() == b.rng.uniform()

@@ -9,11 +9,16 @@ choice, one at a time from the default and in the combinations that matter:
 choice              values                                source of each value
 =================== ===================================== ==============================
 distance rule       nearest / last                        paper / firmware
-radio               independent / crowded                 kilolib carrier sense / ARGoS
+radio               independent / crowded / csma / aloha  Kilombo, kilolib / ARGoS medium /
+                                                          Kilobot MAC / a bound, no source
 range ``r_comm_m``  0.10 / 0.11 / 0.12 m                  paper, ARGoS / Kilobot spread
 estimate weights    paper (Eq. 1) / firmware              paper / firmware
 leg-noise redraw    step / substep                        this project / authors' fork
 =================== ===================================== ==============================
+
+:func:`run_radio_study` compares the radio models (``SwarmConfig.radio``) on what a robot
+hears in the start patch and on the key numbers of Fig. 3 and Fig. 5, with the same seeds for
+every model (``python -m kilo_env.baselines.experiments.sensitivity --radio``).
 
 ``run_sensitivity`` returns one row per condition (means and standard deviations over the
 runs); :func:`write_sensitivity` writes ``sensitivity.csv``, ``sensitivity.json`` and a
@@ -36,7 +41,8 @@ import numpy as np
 
 from kilo_env.atomic import atomic_path, atomic_write
 
-__all__ = ["CONDITIONS", "Condition", "run_sensitivity", "write_sensitivity"]
+__all__ = ["CONDITIONS", "RADIO_COLUMNS", "RADIO_CONDITIONS", "Condition", "run_radio_study",
+           "run_sensitivity", "start_patch_hearing", "write_radio_study", "write_sensitivity"]
 
 PAPER_GIANT_FIG3C = 35.0
 """The paper's Fig. 3c: about 35 of 40 robots in the giant component after dispersion (read
@@ -57,7 +63,7 @@ class Condition:
 CONDITIONS: tuple[Condition, ...] = (
     Condition("default (nearest, independent, 10 cm, paper weights, step noise)"),
     Condition("last-message rule", paper={"distance_rule": "last"}),
-    Condition("crowded radio", env={"radio": "crowded"}),
+    Condition("crowded radio (ARGoS medium)", env={"radio": "crowded"}),
     Condition("range 11 cm", env={"r_comm_m": 0.11}),
     Condition("range 12 cm", env={"r_comm_m": 0.12}),
     Condition("firmware weights", paper={"weights": "firmware"}),
@@ -70,8 +76,11 @@ CONDITIONS: tuple[Condition, ...] = (
     Condition("last + firmware weights + substep noise",
               env={"motion_noise_redraw": "substep"},
               paper={"distance_rule": "last", "weights": "firmware"}),
+    Condition("csma radio (Kilobot MAC)", env={"radio": "csma"}),
+    Condition("aloha radio (per-broadcast bound)", env={"radio": "aloha"}),
 )
-"""The conditions of the study (the first is the default configuration)."""
+"""The conditions of the study (the first is the default configuration; new ones go at the
+end, so the seeds of the others stay)."""
 
 COLUMNS = ("fig3c_giant", "fig5_spatial_trueness", "fig5_spatial_precision", "fig5_radius_m",
            "fig5_lost", "fig5_z_col")
@@ -171,3 +180,134 @@ def write_sensitivity(rows: list[dict[str, Any]], out_dir: str | os.PathLike) ->
         fig.savefig(tmp, format="png", dpi=110)
     plt.close(fig)
     return paths + [out / "sensitivity.png"]
+
+
+# --------------------------------------------------------------------------- radio models
+
+RADIO_CONDITIONS: tuple[Condition, ...] = tuple(
+    Condition(r, env={"radio": r}) for r in ("independent", "crowded", "csma", "aloha"))
+"""One condition per radio model (``kilo_env.messages``)."""
+
+RADIO_COLUMNS = ("heard_per_s", "fig3_giant_180s", "fig3_giant_end", "fig3_mean_degree_end",
+                 "fig5_spatial_accuracy", "fig5_spatial_precision", "fig5_radius_m")
+"""The radio study's numbers: the fraction of in-range neighbours heard per second in the
+40-robot start patch (robots standing still, seconds 2..31 after reset); Fig. 3 (dispersion
+only): the giant component at 180 s and at the end, the mean degree at the end; Fig. 5 (the
+full scenario): the normalised spatial accuracy and precision errors of the positions and
+the mean distance from the centre at the end."""
+
+
+def start_patch_hearing(env: dict[str, Any], seed: int, seconds: int = 30,
+                        swarms: int = 4) -> float:
+    """Heard messages / (2 x links) over ``seconds`` one-second steps after the first, robots
+    of ``swarms`` start patches of 40 standing still: the fraction of in-range neighbours a
+    robot hears per second."""
+    from kilo_env.config import SwarmConfig
+    from kilo_env.core import SwarmSim
+
+    sim = SwarmSim(SwarmConfig(n_robots=40, field="radial", **env), n_swarms=swarms)
+    sim.reset(seed=seed)
+    stop = np.zeros((swarms, 40, 3), dtype=np.int64)
+    sim.step(stop)  # the synchronised start of the crowded (ARGoS) radio is not counted
+    heard = links = 0
+    for _ in range(seconds):
+        sim.step(stop)
+        heard += int(sim.heard_count.sum())
+        links += 2 * sim.links.n
+    return heard / links
+
+
+def _radio_episode(job: tuple[Condition, int, int, int]) -> list[float]:
+    """:data:`RADIO_COLUMNS` of one seeded start patch, dispersion and full episode."""
+    import kilo_env
+    from kilo_env.baselines import make_policy, run_episode
+
+    cond, seed, disperse_s, full_s = job
+    at_180: dict[str, float] = {}
+
+    def _giant_180(env, t):
+        if t == min(180, disperse_s):
+            at_180["giant"] = float(env.metrics()["giant_component"])
+
+    env = kilo_env.parallel_env(n_robots=40, field="radial", max_cycles=disperse_s, **cond.env)
+    m3 = run_episode(env, make_policy("paper", env=env, dispersion_only=True), seed=seed,
+                     on_step=_giant_180)
+    env = kilo_env.parallel_env(n_robots=40, field="radial", max_cycles=full_s, **cond.env)
+    m5 = run_episode(env, make_policy("paper", env=env), seed=seed)
+    return [start_patch_hearing(cond.env, seed), at_180["giant"], float(m3["giant_component"]),
+            float(m3["mean_degree"]), float(m5["spatial_accuracy_error_norm"]),
+            float(m5["spatial_precision_error_norm"]),
+            float(np.hypot(*env.positions.T).mean())]
+
+
+def run_radio_study(runs: int = 3, seed: int = 0, workers: int = 2, disperse_s: int = 300,
+                    full_s: int = 1000, conditions: Sequence[Condition] = RADIO_CONDITIONS,
+                    progress: bool = True) -> list[dict[str, Any]]:
+    """One row per radio model: ``name``, ``env``, ``runs`` and ``<column>_mean`` /
+    ``<column>_std`` of every :data:`RADIO_COLUMNS` entry. Run ``k`` of every model is seeded
+    with ``episode_seed(seed, 9_000_000 + k)``: the models are compared on the same starts."""
+    from kilo_env.baselines import episode_seed
+
+    for name, value, low in (("runs", runs, 1), ("workers", workers, 1),
+                             ("disperse_s", disperse_s, 1), ("full_s", full_s, 1)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    jobs = [(c, episode_seed(seed, 9_000_000 + k), disperse_s, full_s)
+            for c in conditions for k in range(runs)]
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            results = list(_progress(pool.map(_radio_episode, jobs), len(jobs), progress))
+    else:
+        results = list(_progress(map(_radio_episode, jobs), len(jobs), progress))
+    rows = []
+    for ci, c in enumerate(conditions):
+        a = np.array(results[ci * runs:(ci + 1) * runs])
+        row: dict[str, Any] = {"name": c.name, "env": c.env, "runs": runs}
+        for j, col in enumerate(RADIO_COLUMNS):
+            row[f"{col}_mean"] = float(a[:, j].mean())
+            row[f"{col}_std"] = float(a[:, j].std(ddof=1)) if runs > 1 else 0.0
+        rows.append(row)
+    return rows
+
+
+def write_radio_study(rows: list[dict[str, Any]], out_dir: str | os.PathLike) -> list[Path]:
+    """``radio.csv`` and ``radio.json`` in ``out_dir``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    cols = ["name", "runs"] + [f"{c}_{s}" for c in RADIO_COLUMNS for s in ("mean", "std")]
+    with atomic_write(out / "radio.csv") as f:
+        f.write(",".join(cols) + "\n")
+        for r in rows:
+            f.write(",".join([r["name"], str(r["runs"])] + [f"{r[c]:.6g}" for c in cols[2:]])
+                    + "\n")
+    with atomic_write(out / "radio.json") as f:
+        json.dump({"rows": rows}, f, indent=1)
+    return [out / "radio.csv", out / "radio.json"]
+
+
+def _main(argv: Sequence[str] | None = None) -> None:
+    import argparse
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--radio", action="store_true", required=True,
+                        help="the radio-model study (the only one run from here)")
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--disperse-s", type=int, default=300)
+    parser.add_argument("--full-s", type=int, default=1000)
+    parser.add_argument("--out", default="out/radio")
+    args = parser.parse_args(argv)
+    rows = run_radio_study(runs=args.runs, seed=args.seed, workers=args.workers,
+                           disperse_s=args.disperse_s, full_s=args.full_s)
+    paths = write_radio_study(rows, args.out)
+    print(f"| radio | {' | '.join(RADIO_COLUMNS)} |")
+    print("|---" * (len(RADIO_COLUMNS) + 1) + "|")
+    for r in rows:
+        cells = [f"{r[c + '_mean']:.3g} ± {r[c + '_std']:.2g}" for c in RADIO_COLUMNS]
+        print(f"| {r['name']} | {' | '.join(cells)} |")
+    print("wrote", ", ".join(str(p) for p in paths))
+
+
+if __name__ == "__main__":
+    _main()
