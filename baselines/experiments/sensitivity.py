@@ -184,9 +184,12 @@ def write_sensitivity(rows: list[dict[str, Any]], out_dir: str | os.PathLike) ->
 
 # --------------------------------------------------------------------------- radio models
 
-RADIO_CONDITIONS: tuple[Condition, ...] = tuple(
-    Condition(r, env={"radio": r}) for r in ("independent", "crowded", "csma", "aloha"))
-"""One condition per radio model (``kilo_env.messages``)."""
+RADIO_CONDITIONS: tuple[Condition, ...] = (
+    *(Condition(r, env={"radio": r}) for r in ("independent", "crowded", "csma", "aloha")),
+    Condition("crowded, 31 ticks/s", env={"radio": "crowded", "radio_tick_s": 1 / 31}),
+)
+"""One condition per radio model (``kilo_env.messages``), and the ARGoS medium at the tick
+where its kilolib clock is exact (31 ticks a second) besides its examples' 10."""
 
 RADIO_COLUMNS = ("heard_per_s", "fig3_giant_180s", "fig3_giant_end", "fig3_mean_degree_end",
                  "fig5_spatial_accuracy", "fig5_spatial_precision", "fig5_radius_m")

@@ -47,3 +47,24 @@ def test_rows_files_and_seeding(tmp_path):
 def test_bad_arguments_are_named(bad):
     with pytest.raises(ValueError, match=next(iter(bad))):
         run_sensitivity(**bad, progress=False)
+
+
+def test_radio_study_rows(tmp_path):
+    from kilo_env.baselines.experiments.sensitivity import (
+        RADIO_COLUMNS,
+        RADIO_CONDITIONS,
+        run_radio_study,
+        write_radio_study,
+    )
+
+    conds = [c for c in RADIO_CONDITIONS if c.name in ("independent", "aloha")]
+    rows = run_radio_study(runs=1, disperse_s=12, full_s=12, conditions=conds, workers=1,
+                           progress=False)
+    assert [r["name"] for r in rows] == ["independent", "aloha"]
+    assert all(f"{c}_mean" in r for r in rows for c in RADIO_COLUMNS)
+    heard = [r["heard_per_s_mean"] for r in rows]
+    assert heard[0] > 0.9 > 0.2 > heard[1]  # p_heard 0.96; p / (k + 1) in the dense patch
+    paths = write_radio_study(rows, tmp_path)
+    assert (tmp_path / "radio.csv").read_text().count("\n") == 3 and len(paths) == 2
+    with pytest.raises(ValueError, match="runs"):
+        run_radio_study(runs=0, progress=False)
