@@ -144,7 +144,9 @@ class SwarmConfig:
     message_rate_hz: float = 2.0
     """Broadcasts per second per robot [kilolib: one per 0.5 s]."""
     p_success: float = 0.8
-    """Probability that one message from a robot in range is received [Kilombo examples: 0.8]."""
+    """Probability that one broadcast from a robot in range is received, apart from collisions
+    (radios ``independent``, ``csma``, ``aloha``; ``crowded`` uses ``message_drop_prob``)
+    [Kilombo examples: 0.8]."""
     radio: str = "independent"
     """The radio model (``kilo_env.messages`` gives the details and sources):
 

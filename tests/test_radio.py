@@ -101,11 +101,13 @@ def test_both_backends_give_the_same_trajectories(cfg):
     rng = np.random.default_rng(7)
     for s in sims:
         s.reset(seed=11)
-    for _ in range(40):
+    for t in range(40):
         a = np.stack([rng.integers(0, 4, (3, 30)), rng.integers(0, 6, (3, 30)),
                       rng.integers(0, 4, (3, 30))], -1)
         for s in sims:
             s.step(a)
+            if t == 20:  # one swarm starts afresh (as the vector env's auto-reset does)
+                s.reset(swarms=[1])
     a, b = sims
     for name in ("pos", "estimate", "light", "heard_count", "heard_sum", "nb_mask",
                  "nb_dist_mm", "nb_estimate", "nb_signal", "tx_wait"):
