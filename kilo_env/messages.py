@@ -96,6 +96,7 @@ from typing import NamedTuple
 import numpy as np
 
 from kilo_env.backend import njit, run_chunks
+from kilo_env.config import RADIO_MODELS
 from kilo_env.pairs import Pairs, swarm_offsets
 from kilo_env.payload import quantise_estimate
 from kilo_env.timing import steps_of
@@ -114,9 +115,9 @@ KILOBOT_BACKOFF_MAX_S = 255 * 1024 / 8e6
 """Longest back-off after a busy channel, ~33 ms: ``rand() & 0xFF`` cycles of the timer at
 the 8 MHz clock / 1024 (``kilolib.c``) [kilolib]."""
 
-RADIO_CODES = {"independent": 0, "crowded": 1, "csma": 2, "aloha": 3}
-"""``SwarmConfig.radio`` as the integer the kernels read."""
-CROWDED, CSMA, ALOHA = 1, 2, 3
+RADIO_CODES = {name: code for code, name in enumerate(RADIO_MODELS)}
+"""``SwarmConfig.radio`` as the integer the kernels read (``independent`` is 0)."""
+CROWDED, CSMA, ALOHA = RADIO_CODES["crowded"], RADIO_CODES["csma"], RADIO_CODES["aloha"]
 
 
 class MessageParams(NamedTuple):

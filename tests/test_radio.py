@@ -302,3 +302,21 @@ def test_the_default_radio_draws_nothing_more():
             s.step(_stop(s))
     assert np.array_equal(a.pos, b.pos) and np.array_equal(a.nb_dist_mm, b.nb_dist_mm)
     assert a.rng.uniform() == b.rng.uniform()
+
+
+def test_argos_delay_of_two_robots_due_together():
+    """Two robots in range, both due: each gets through with 1/2 per tick while both are due,
+    and alone once the other is through. The delay D (ticks) of one of them has
+    E[D] = 1/4 + 1/4 (1 + E[D]), E[D] = 2/3, and P(D = 0) = 1/2; no send is lost."""
+    pairs = 20_000
+    li = np.arange(0, 2 * pairs, 2)
+    lj = li + 1
+    wait = np.zeros(2 * pairs, np.int64)
+    first = np.full(2 * pairs, -1)
+    rng = np.random.default_rng(4)
+    for t in range(40):  # one tick per call, so the tick of each robot's send shows
+        got, wait = messages.contend_numpy(li, lj, wait, rng.uniform(size=(1, 2 * pairs)), 50)
+        first[(first < 0) & (got > 0)] = t
+    assert (first >= 0).all()
+    assert first.mean() == pytest.approx(2 / 3, abs=0.02)
+    assert (first == 0).mean() == pytest.approx(0.5, abs=0.01)

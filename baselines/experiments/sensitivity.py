@@ -41,7 +41,8 @@ import numpy as np
 
 from kilo_env.atomic import atomic_path, atomic_write
 
-__all__ = ["CONDITIONS", "RADIO_COLUMNS", "RADIO_CONDITIONS", "Condition", "run_radio_study",
+__all__ = ["CONDITIONS", "RADIO_COLUMNS", "RADIO_CONDITIONS", "Condition",
+           "argos_channel_in_start_patch", "run_radio_study",
            "run_sensitivity", "start_patch_hearing", "write_radio_study", "write_sensitivity"]
 
 PAPER_GIANT_FIG3C = 35.0
@@ -220,6 +221,36 @@ def start_patch_hearing(env: dict[str, Any], seed: int, seconds: int = 30,
     return heard / links
 
 
+def argos_channel_in_start_patch(env: dict[str, Any], seed: int, seconds: int = 30,
+                                 swarms: int = 4) -> tuple[float, float]:
+    """``radio="crowded"`` in ``swarms`` start patches of 40 standing still, tick by tick
+    (:func:`kilo_env.messages.contend_numpy`, one tick a call, its own generator seeded with
+    ``seed``; the first second not counted): ``(sends through the channel per robot and
+    second, mean delay from a send falling due to getting through [s])``."""
+    from kilo_env import messages
+    from kilo_env.config import SwarmConfig
+    from kilo_env.core import SwarmSim
+
+    cfg = SwarmConfig(n_robots=40, field="radial", **{**env, "radio": "crowded"})
+    prm = messages.params(cfg)
+    sim = SwarmSim(cfg, n_swarms=swarms)
+    sim.reset(seed=seed)
+    n = swarms * 40
+    rng = np.random.default_rng(seed)
+    wait = np.zeros(n, np.int64)
+    due_since = np.full(n, -1)
+    sends, delays = 0, []
+    for t in range(prm.ticks * (seconds + 1)):
+        due_since[(wait <= 0) & (due_since < 0)] = t
+        got, wait = messages.contend_numpy(sim.links.i, sim.links.j, wait,
+                                           rng.uniform(size=(1, n)), prm.interval)
+        if t >= prm.ticks:
+            sends += int(got.sum())
+            delays.extend((t - due_since[got > 0]).tolist())
+        due_since[got > 0] = -1
+    return sends / n / seconds, float(np.mean(delays)) * cfg.dt_s / prm.ticks
+
+
 def _radio_episode(job: tuple[Condition, int, int, int]) -> list[float]:
     """:data:`RADIO_COLUMNS` of one seeded start patch, dispersion and full episode."""
     import kilo_env
@@ -309,7 +340,16 @@ def _main(argv: Sequence[str] | None = None) -> None:
     for r in rows:
         cells = [f"{r[c + '_mean']:.3g} ± {r[c + '_std']:.2g}" for c in RADIO_COLUMNS]
         print(f"| {r['name']} | {' | '.join(cells)} |")
+    for c in conditions_crowded():
+        rate, delay = argos_channel_in_start_patch(c.env, args.seed)
+        print(f"{c.name}: {rate:.2f} sends through per robot and second in the start patch, "
+              f"mean delay {delay * 1000:.0f} ms")
     print("wrote", ", ".join(str(p) for p in paths))
+
+
+def conditions_crowded() -> list[Condition]:
+    """The :data:`RADIO_CONDITIONS` of the ARGoS medium."""
+    return [c for c in RADIO_CONDITIONS if c.env.get("radio") == "crowded"]
 
 
 if __name__ == "__main__":

@@ -68,3 +68,13 @@ def test_radio_study_rows(tmp_path):
     assert (tmp_path / "radio.csv").read_text().count("\n") == 3 and len(paths) == 2
     with pytest.raises(ValueError, match="runs"):
         run_radio_study(runs=0, progress=False)
+
+
+def test_argos_channel_in_the_start_patch_depends_on_the_tick():
+    from kilo_env.baselines.experiments.sensitivity import argos_channel_in_start_patch
+
+    slow = argos_channel_in_start_patch({"radio_tick_s": 0.1}, seed=0, seconds=10, swarms=1)
+    fast = argos_channel_in_start_patch({"radio_tick_s": 1 / 31}, seed=0, seconds=10,
+                                        swarms=1)
+    assert slow[0] < 1.2 < 1.6 < fast[0] <= 2.0  # sends through per robot and second
+    assert slow[1] > 0.3 > 0.1 > fast[1]  # mean delay [s]
