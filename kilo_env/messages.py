@@ -77,8 +77,8 @@ exact for senders with independent uniform phases (each neighbour sends once a p
 overlaps a given broadcast with probability ``2 r airtime``); successive broadcasts of a step
 are treated as independent (the phases drift by the back-offs and the robots' clock spread).
 Carrier-sense delays are not simulated: a send deferred by a busy channel or receiver waits
-a back-off of at most ~33 ms (the channel is ~10 % busy in the 40-robot start patch, so about
-one broadcast in ten waits ~16 ms); it stays in its step unless it was due in the last
+a back-off of at most ~33 ms (the channel is ~12 % busy in the 40-robot start patch, so about
+one broadcast in eight waits ~16 ms); it stays in its step unless it was due in the last
 back-off of it, which moves ~0.2 % of the broadcasts into the next step at ``dt_s = 1``; the
 waits lengthen the period by ~0.3 %, which is not modelled either. ``C`` comes from
 :func:`common_neighbours_numpy` (no ``N x N`` array).
