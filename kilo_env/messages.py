@@ -223,31 +223,42 @@ def contend_kernel(li, lj, wait, ut, interval):
 # ------------------------------------------------------------------ csma: hidden terminals
 
 
-def common_neighbours_numpy(links: Pairs, n_flat: int) -> np.ndarray:
+COMMON_CHUNK = 1 << 22
+"""Paths through a common neighbour that :func:`common_neighbours_numpy` holds at once (its
+memory is ~40 bytes each, ~170 MB, whatever the swarm)."""
+
+
+def common_neighbours_numpy(links: Pairs, n_flat: int, chunk: int = COMMON_CHUNK
+                            ) -> np.ndarray:
     """Per link ``(i, j)``: how many robots are in range of both (int64): every path
-    ``a - h - b`` through a common neighbour ``h``, matched to its link by sorted key.
-    Numpy reference; memory ``O(sum of squared degrees)``, no ``N x N`` array."""
+    ``a - h - b`` through a common neighbour ``h``, matched to its link by sorted key, in
+    chunks of at most ~``chunk`` paths. Numpy reference; no ``N x N`` array."""
     li, lj = np.asarray(links.i, np.int64), np.asarray(links.j, np.int64)
     n_links = li.shape[0]
+    out = np.zeros(n_links, np.int64)
     if n_links == 0:
-        return np.zeros(0, np.int64)
+        return out
     src = np.concatenate([li, lj])
     dst = np.concatenate([lj, li])
     order = np.argsort(src, kind="stable")
     src, dst = src[order], dst[order]
     deg = np.bincount(src, minlength=n_flat)
     start = np.concatenate([[0], np.cumsum(deg)])
-    first = np.repeat(np.arange(src.shape[0]), deg[src])  # edge h -> a, once per h -> b
-    block = np.repeat(start[src], deg[src])  # where h's edges start
-    within = np.arange(first.shape[0]) - np.repeat(np.cumsum(deg[src]) - deg[src], deg[src])
-    a, b = dst[first], dst[block + within]
-    keep = a < b
-    key = a[keep] * n_flat + b[keep]
+    width = deg[src]  # edge h -> a pairs with each of h's edges h -> b
+    ends = np.cumsum(width)
     link_key = li * n_flat + lj  # sorted: the links are sorted by (i, j)
-    at = np.searchsorted(link_key, key)
-    at_ok = np.minimum(at, n_links - 1)
-    hit = link_key[at_ok] == key
-    return np.bincount(at_ok[hit], minlength=n_links).astype(np.int64)
+    cuts = np.searchsorted(ends, np.arange(chunk, ends[-1], chunk), side="right")
+    for x0, x1 in zip(np.r_[0, cuts], np.r_[cuts, src.shape[0]], strict=True):
+        w = width[x0:x1]
+        first = np.repeat(np.arange(x0, x1), w)
+        within = np.arange(first.shape[0]) - np.repeat(np.cumsum(w) - w, w)
+        a, b = dst[first], dst[start[src[first]] + within]
+        keep = a < b
+        key = a[keep] * n_flat + b[keep]
+        at = np.minimum(np.searchsorted(link_key, key), n_links - 1)
+        hit = link_key[at] == key
+        out += np.bincount(at[hit], minlength=n_links)
+    return out
 
 
 @njit(cache=True)

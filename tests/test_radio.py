@@ -247,8 +247,11 @@ def test_common_neighbours_by_hand_and_on_both_backends():
     rng = np.random.default_rng(2)
     pos = rng.uniform(0, 0.4, size=(3, 60, 2))
     links = pairs_within(pos, 0.1, backend="numpy")
-    assert np.array_equal(messages.common_neighbours_numpy(links, 180),
-                          messages.common_neighbours_kernel(links.i, links.j, 180))
+    want = messages.common_neighbours_kernel(links.i, links.j, 180)
+    assert np.array_equal(messages.common_neighbours_numpy(links, 180), want)
+    assert want.sum() > 100  # a graph with triangles
+    for chunk in (1, 7, 1000):  # the chunked numpy path counts the same
+        assert np.array_equal(messages.common_neighbours_numpy(links, 180, chunk), want)
 
 
 @pytest.mark.parametrize("backend", ["numpy", "numba"])
