@@ -323,3 +323,20 @@ def test_argos_delay_of_two_robots_due_together():
     assert (first >= 0).all()
     assert first.mean() == pytest.approx(2 / 3, abs=0.02)
     assert (first == 0).mean() == pytest.approx(0.5, abs=0.01)
+
+
+@pytest.mark.parametrize("radio", ["crowded", "csma"])
+def test_same_seed_same_trajectory(radio):
+    runs = []
+    for _ in range(2):
+        sim = SwarmSim(SwarmConfig(n_robots=25, radio=radio), n_swarms=2, backend="numpy")
+        sim.reset(seed=9)
+        rng = np.random.default_rng(0)
+        for _ in range(15):
+            a = np.stack([rng.integers(0, 4, (2, 25)), rng.integers(0, 6, (2, 25)),
+                          rng.integers(0, 4, (2, 25))], -1)
+            sim.step(a)
+        runs.append((sim.pos.copy(), sim.nb_dist_mm.copy(), sim.tx_wait.copy()))
+        sim.reset(seed=1)  # the reset's own step of ticks starts from "all due"
+        assert sim.tx_wait.max() < messages.params(sim.config).interval
+    assert all(np.array_equal(x, y) for x, y in zip(*runs, strict=True))
