@@ -156,10 +156,13 @@ class SwarmConfig:
     - ``"crowded"``: the ARGoS Kilobot medium, tick by tick (``radio_tick_s``): a robot whose
       send is due tries every tick until it gets through; among ``k`` other robots in range
       trying in the same tick it gets through with ``1 / (k + 1)``, and then each robot in
-      range receives it unless dropped with ``message_drop_prob`` [ARGoS].
+      range receives it unless dropped with ``message_drop_prob`` [ARGoS]. A neighbourhood
+      passes about one send a tick, so at the default tick the start patch queues its sends
+      (docs/RESULTS.md, "Radio models").
     - ``"csma"``: the Kilobot's own MAC: carrier sense with random back-off, ~4.4 ms of
-      airtime a message; a broadcast is lost to a receiver with ``1 - p_success`` or when it
-      overlaps one from a robot the sender cannot hear (a hidden terminal) [K12, kilolib].
+      airtime a message; a broadcast is lost to a receiver with ``1 - p_success``, when it
+      overlaps one from a robot the sender cannot hear (a hidden terminal) or when it starts
+      within ~70 us of one the sender can hear [K12, kilolib].
     - ``"aloha"``: ``p_success / (k + 1)`` per broadcast, ``k`` every robot in range of the
       sender, a failure final (this project's former ``"crowded"``; no source does this: a
       pessimistic bound)."""
