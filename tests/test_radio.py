@@ -278,7 +278,7 @@ def test_csma_hidden_terminal_loses_what_overlaps(backend):
     assert a_from_b / steps == pytest.approx(q_x, abs=0.01)
 
 
-def test_csma_in_the_start_patch_is_between_aloha_and_independent():
+def test_csma_in_the_start_patch_hears_a_little_less_than_independent():
     rates = {}
     for radio in ("csma", "independent"):
         sim = SwarmSim(SwarmConfig(n_robots=40, radio=radio), n_swarms=2)
