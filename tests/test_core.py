@@ -17,6 +17,7 @@ from kilo_env.actions import N_UPDATES, Motion, Update
 from kilo_env.config import SwarmConfig
 from kilo_env.core import SwarmSim
 from kilo_env.fields import LIGHT_MAX
+from kilo_env.inbox import MAX_SENDERS
 
 QUIET = {"motion_noise": 0.0, "calibration_spread": 0.0}
 """Noise-free motion: every leg runs at exactly its nominal speed."""
@@ -387,8 +388,8 @@ def test_every_update_rule_matches_its_docstring():
     sim.light[:] = 200.0
     sim.estimate[:] = 100.0
     sim.sample_count[:] = 3
-    sim.heard_count[:] = [[2] * 6 + [0] * 6]
-    sim.heard_sum[:] = [[500.0] * 6 + [0.0] * 6]
+    sim.inbox.count[:] = [[2] * 6 + [0] * 6]
+    sim.inbox.total[:] = [[500.0] * 6 + [0.0] * 6]
     rule = np.array([list(range(N_UPDATES)) * 2])
     sim._update_estimates(rule)
     expected = [
@@ -413,12 +414,14 @@ def test_firmware_mix_with_full_neighbour_weight_is_neighbours():
     sim = make_sim(n_robots=4, neighbour_memory=0.2, firmware_neighbour_weight=0.8)
     sim.light[:] = [[10.0, 20.0, 30.0, 40.0]]
     sim.estimate[:] = [[500.0, 600.0, 700.0, 800.0]]
-    sim.heard_count[:] = [[1, 2, 3, 4]]
-    sim.heard_sum[:] = [[100.0, 300.0, 900.0, 1000.0]]
+    sim.inbox.count[:] = [[1, 2, 3, 4]]
+    sim.inbox.total[:] = [[100.0, 300.0, 900.0, 1000.0]]
     a = sim.estimate.copy()
     sim._update_estimates(np.full((1, 4), Update.NEIGHBOURS))
     neighbours = sim.estimate.copy()
     sim.estimate[:] = a
+    sim.inbox.count[:] = [[1, 2, 3, 4]]  # the update emptied the inbox
+    sim.inbox.total[:] = [[100.0, 300.0, 900.0, 1000.0]]
     sim._update_estimates(np.full((1, 4), Update.FIRMWARE_MIX))
     np.testing.assert_allclose(sim.estimate, neighbours, rtol=1e-12)
     # 0.2 * z + 0.8 * mean_j z_j
@@ -440,8 +443,11 @@ def test_running_mean_of_own_samples():
 def test_step_updates_with_what_the_robot_observed():
     sim = make_sim(n_robots=40, seed=15)
     z, s = sim.estimate.copy(), sim.light.copy()
-    n, total = sim.heard_count.copy(), sim.heard_sum.copy()
+    n, total = sim.inbox.count.copy(), sim.inbox.total.copy()
     assert n.sum() > 0
+    # what it averages: the senders heard, at most MAX_SENDERS of them (the start patch has more)
+    np.testing.assert_array_equal(n, np.minimum(sim.heard_count, MAX_SENDERS))
+    assert (sim.heard_count > MAX_SENDERS).any()
     sim.step(actions(sim, Motion.STOP, Update.EQ1))
     a = sim.config.alpha
     np.testing.assert_allclose(sim.estimate, a * z + (1 - a) * (s + total) / (1 + n), rtol=1e-12)
