@@ -91,6 +91,8 @@ SWARM_BOUNDS: dict[str, Bound] = {
                           "tick a control step)"),
     "distance_noise_mm": Bound(0.0, 1000.0, False, "2 mm [K12]; a 1 m error is meaningless"),
     "min_distance_mm": Bound(0.0, 1000.0, False, "33 mm (touching) [K12]"),
+    "distance_scale": Bound(0.1, 10.0, False,
+                            "1 = unbiased; a tenth to ten times the true distance"),
     "light_noise": Bound(0.0, LIGHT_MAX, False,
                          "2 sensor units [FW]; the reading itself spans 0..1023"),
     "light_gamma": Bound(0.2, 5.0, False,
@@ -192,6 +194,10 @@ class SwarmConfig:
     """Std of the distance estimate's Gaussian error [mm] [K12: +-2 mm; Kilombo: 2 mm]."""
     min_distance_mm: float = 33.0
     """Smallest distance a robot reports (touching) [mm] [K12]."""
+    distance_scale: float = 1.0
+    """A reported distance is this times the true one, before the noise and the floor: 1
+    (the default) is unbiased; below 1 models readings that come out short, e.g. from IR
+    reflected by the table (no source measures it; for sensitivity studies)."""
     light_noise: float = 2.0
     """Std of the light reading's noise [sensor units]; small because the firmware averages
     400 raw readings per sample [FW]."""

@@ -1,6 +1,7 @@
 """Messages: who hears whom this step, and the neighbour tables built from what was heard.
 
-Owns: the radio models, the distance noise (``distance_noise_mm``, floored at
+Owns: the radio models, the distance reading (``distance_scale`` times the true distance
+plus ``distance_noise_mm``, floored at
 ``min_distance_mm``), the heard counts and sums, and the K-nearest neighbour tables: the
 numpy reference :func:`deliver_numpy`, :class:`MessageParams`, :class:`Tables` and the numba
 kernels :func:`deliver_kernel` / :func:`deliver_parallel`, with the per-step inputs of the
@@ -137,6 +138,7 @@ class MessageParams(NamedTuple):
     interval: int  # crowded: ticks from a send that got through to the next due one
     q_hidden: float  # csma: a broadcast survives one hidden terminal
     q_exposed: float  # csma: ... one robot in range of both ends
+    distance_scale: float  # a reported distance is this times the true one (plus the noise)
 
 
 def params(cfg) -> MessageParams:
@@ -150,7 +152,7 @@ def params(cfg) -> MessageParams:
         float(cfg.radio_edge_start) * r_mm, r_mm, bool(cfg.robot_integers),
         1.0 - float(cfg.message_drop_prob), steps_of(float(cfg.dt_s), tick),
         steps_of(1.0 / rate, tick), max(0.0, 1.0 - 2.0 * rate * KILOBOT_AIRTIME_S),
-        max(0.0, 1.0 - 2.0 * rate * KILOBOT_CS_MISS_S))
+        max(0.0, 1.0 - 2.0 * rate * KILOBOT_CS_MISS_S), float(cfg.distance_scale))
 
 
 @njit(cache=True)
@@ -390,7 +392,7 @@ def deliver_numpy(links: Pairs, u: np.ndarray, g: np.ndarray, prm: MessageParams
         got_out[:] = got
     noise = g * noise_mm
     recv, send = recv[got], send[got]
-    dist_mm = np.maximum(dist_mm[got] + noise[got], min_mm)
+    dist_mm = np.maximum(dist_mm[got] * prm[14] + noise[got], min_mm)
     if int_mm:
         dist_mm = np.rint(dist_mm)
     est = est.reshape(-1)
@@ -424,6 +426,7 @@ def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, radio
     heard_count, heard_sum, nb_mask, nb_dist, nb_est, nb_sig = tables
     deg, sent, common = radio
     p_heard, noise_mm, min_mm, model = prm[0], prm[1], prm[2], prm[3]
+    scale = prm[14]
     uniform = simple(prm)
     int_mm = prm[8]
     n = heard_count.shape[1]
@@ -460,7 +463,7 @@ def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, radio
                 sk = s - base
                 heard_count[b, rk] += 1
                 heard_sum[b, rk] += est[b, sk]
-                dmm = max(ld[e0] * 1000.0 + g[e] * noise_mm, min_mm)
+                dmm = max(ld[e0] * 1000.0 * scale + g[e] * noise_mm, min_mm)
                 if int_mm:
                     dmm = np.rint(dmm)
                 f = filled[rk]
@@ -501,7 +504,7 @@ def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables, radio, got):
 
     Message ``e`` of the numpy path is ``(recv, send) = (li[e], lj[e])`` for ``e < L`` and
     ``(lj[e - L], li[e - L])`` after; it gets through when ``u[e] < p_heard`` with distance
-    ``max(1000 d + g[e] noise_mm, min_mm)``. Each receiver's table lists its K nearest by
+    ``max(1000 d distance_scale + g[e] noise_mm, min_mm)``. Each receiver's table lists its K nearest by
     that distance, ties in message order (numpy's stable lexsort). ``prm`` and ``tables``
     may be plain tuples (cheaper to call: :func:`kilo_env.backend.plain`). ``radio``:
     :class:`RadioInputs` as a plain tuple (read by the models other than the default).

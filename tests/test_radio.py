@@ -340,3 +340,19 @@ def test_same_seed_same_trajectory(radio):
         sim.reset(seed=1)  # the reset's own step of ticks starts from "all due"
         assert sim.tx_wait.max() < messages.params(sim.config).interval
     assert all(np.array_equal(x, y) for x, y in zip(*runs, strict=True))
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_distance_scale_shortens_every_reading(backend):
+    out = {}
+    for scale in (1.0, 0.8):
+        sim = SwarmSim(SwarmConfig(n_robots=40, distance_noise_mm=0.0, min_distance_mm=0.0,
+                                   p_success=1.0, distance_scale=scale), backend=backend)
+        sim.reset(seed=5)
+        out[scale] = sim.nb_dist_mm[sim.nb_mask]
+    np.testing.assert_allclose(out[0.8], 0.8 * out[1.0], rtol=1e-12)
+
+
+def test_bad_distance_scale_is_named():
+    with pytest.raises(ValueError, match="distance_scale"):
+        SwarmConfig(distance_scale=0.0)
