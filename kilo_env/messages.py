@@ -1,11 +1,11 @@
 """Messages: who hears whom this step, and the neighbour tables built from what was heard.
 
 Owns: the radio models, the distance reading (``distance_scale`` times the true distance
-plus ``distance_noise_mm``, floored at
-``min_distance_mm``), the heard counts and sums, and the K-nearest neighbour tables: the
-numpy reference :func:`deliver_numpy`, :class:`MessageParams`, :class:`Tables` and the numba
-kernels :func:`deliver_kernel` / :func:`deliver_parallel`, with the per-step inputs of the
-radio models (:func:`contend_numpy` / :func:`contend_kernel`: the ARGoS ticks;
+plus ``distance_noise_mm``, floored at ``min_distance_mm``), the heard counts and sums, and
+the K-nearest neighbour tables: the numpy reference :func:`deliver_numpy`,
+:class:`MessageParams`, :class:`Tables` and the numba kernels :func:`deliver_kernel` /
+:func:`deliver_parallel`, with the per-step inputs of the radio models
+(:func:`contend_numpy` / :func:`contend_kernel`: the ARGoS ticks;
 :func:`common_neighbours_numpy` / :func:`common_neighbours_kernel`: the hidden terminals).
 The random draws (``ut``: the ARGoS contention, one per robot and tick; ``u``: loss, ``g``:
 distance noise, one of each per message) are made by the caller, in the order
@@ -504,9 +504,9 @@ def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables, radio, got):
 
     Message ``e`` of the numpy path is ``(recv, send) = (li[e], lj[e])`` for ``e < L`` and
     ``(lj[e - L], li[e - L])`` after; it gets through when ``u[e] < p_heard`` with distance
-    ``max(1000 d distance_scale + g[e] noise_mm, min_mm)``. Each receiver's table lists its K nearest by
-    that distance, ties in message order (numpy's stable lexsort). ``prm`` and ``tables``
-    may be plain tuples (cheaper to call: :func:`kilo_env.backend.plain`). ``radio``:
+    ``max(1000 d distance_scale + g[e] noise_mm, min_mm)``. Each receiver's table lists its
+    K nearest by that distance, ties in message order (numpy's stable lexsort). ``prm`` and
+    ``tables`` may be plain tuples (cheaper to call: :func:`kilo_env.backend.plain`). ``radio``:
     :class:`RadioInputs` as a plain tuple (read by the models other than the default).
     ``got`` (``2 L`` bools) receives which messages got through."""
     m_sw = tables[0].shape[0]
