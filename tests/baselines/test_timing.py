@@ -8,7 +8,7 @@ import pytest
 
 import kilo_env
 from kilo_env.actions import Motion, Update
-from kilo_env.baselines import make_policy, run_episode
+from kilo_env.baselines import make_policy
 from kilo_env.timing import per_step, steps_of
 
 
@@ -50,23 +50,14 @@ def test_walk_and_sample_periods_are_seconds(dt_s):
     assert sampled[::k].all()
 
 
-def _fig5_end_values(dt_s: float, seeds: range, duration_s: float = 600.0) -> np.ndarray:
-    rows = []
-    for seed in seeds:
-        env = kilo_env.parallel_env(n_robots=40, field="radial", dt_s=dt_s,
-                                    max_cycles=round(duration_s / dt_s))
-        m = run_episode(env, make_policy("paper", env=env), seed=seed)
-        rows.append([m["spatial_trueness_error_norm"], m["z_col"],
-                     float(np.hypot(*env.positions.T).mean())])
-    return np.array(rows)
+def test_the_paper_controller_gives_the_same_results_at_every_dt():
+    """Issue 17's check (benchmarks/dt_invariance.py): at dt_s = 1, 0.5 and 0.25, 10 seeds
+    each, the dispersion radius and mean degree at 180 s, E_P at 400 s and the end values of
+    the full scenario agree within 3 standard errors of their difference."""
+    from kilo_env.benchmarks import dt_invariance
 
-
-def test_halving_dt_leaves_the_fig5_end_values_within_noise():
-    """Fig. 5's end values (E_T of the positions, the collective estimate, the mean radius)
-    at dt_s = 1 and 0.5: the means agree within 3 standard errors of their difference."""
-    a = _fig5_end_values(1.0, range(6))
-    b = _fig5_end_values(0.5, range(100, 106))
-    se = np.sqrt(a.var(axis=0, ddof=1) / len(a) + b.var(axis=0, ddof=1) / len(b))
-    diff = np.abs(a.mean(axis=0) - b.mean(axis=0))
-    assert (diff <= 3 * se + np.array([0.02, 2.0, 0.003])).all(), (a.mean(0), b.mean(0), se)
-    assert 0.18 < a[:, 2].mean() < 0.30  # and they are the paper's gathering (~25 cm)
+    values = dt_invariance.measure([1.0, 0.5, 0.25], seeds=10, workers=2)
+    rows = dt_invariance.compare(values, sigmas=3.0)
+    assert len(rows) == 2 * len(dt_invariance.QUANTITIES)
+    bad = [r for r in rows if not r["ok"]]
+    assert not bad, bad
