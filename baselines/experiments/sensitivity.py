@@ -3,21 +3,23 @@
 The paper's Fig. 3c (dispersion only, N = 40: the giant component at the end of 300 s) and
 its Fig. 5 end state (the full scenario on the radial field: trueness and precision errors of
 the positions, the swarm's mean radius, robots outside the giant component) under each
-choice, one at a time from the default and in the combinations that matter:
+choice, one at a time from the default (the firmware variant of the paper controller):
 
 =================== ===================================== ==============================
 choice              values                                source of each value
 =================== ===================================== ==============================
-distance rule       nearest / last                        paper / firmware
+controller          firmware / text variant               authors' firmware / paper
 radio               independent / crowded / csma / aloha  Kilombo, kilolib / ARGoS medium /
                                                           Kilobot MAC / a bound, no source
 range ``r_comm_m``  0.10 / 0.11 / 0.12 m                  paper, ARGoS / Kilobot spread
-estimate weights    paper (Eq. 1) / firmware              paper / firmware
 leg-noise redraw    every 1 s / every 0.1 s tick          this project / authors' fork
+distance readings   x 1 / 0.8 / 1.2 (``distance_scale``)  unbiased / IR reflections: none
+light sensor        gamma 1 / 0.7 / 1.5 (``light_gamma``) linear / no source
+motor spread        10 % / 30 % / 0 (``calibration_spread``) Kilosim / no source
 =================== ===================================== ==============================
 
-The leg-noise choice is ``motion_noise_tau_s`` (1 s / 0.1 s); its conditions keep the
-"substep" names of the published results (at ``dt_s = 1`` the same trajectories).
+The last three are robot effects no simulator here has a measured value for: candidates for
+what no variant reproduces (docs/RESULTS.md).
 
 :func:`run_radio_study` compares the radio models (``SwarmConfig.radio``) on what a robot
 hears in the start patch and on the key numbers of Fig. 3 and Fig. 5, with the same seeds for
@@ -65,26 +67,27 @@ class Condition:
 
 
 CONDITIONS: tuple[Condition, ...] = (
-    Condition("default (nearest, independent, 10 cm, paper weights, step noise)"),
-    Condition("last-message rule", paper={"distance_rule": "last"}),
-    Condition("crowded radio (ARGoS medium)", env={"radio": "crowded"}),
-    Condition("range 11 cm", env={"r_comm_m": 0.11}),
-    Condition("range 12 cm", env={"r_comm_m": 0.12}),
-    Condition("firmware weights", paper={"weights": "firmware"}),
-    Condition("substep leg noise", env={"motion_noise_tau_s": 0.1}),
-    Condition("last + firmware weights", paper={"distance_rule": "last", "weights": "firmware"}),
-    Condition("last + crowded", env={"radio": "crowded"}, paper={"distance_rule": "last"}),
-    Condition("last + substep noise", env={"motion_noise_tau_s": 0.1},
-              paper={"distance_rule": "last"}),
-    Condition("last + 12 cm", env={"r_comm_m": 0.12}, paper={"distance_rule": "last"}),
-    Condition("last + firmware weights + substep noise",
-              env={"motion_noise_tau_s": 0.1},
-              paper={"distance_rule": "last", "weights": "firmware"}),
+    Condition("default: firmware variant (independent radio, 10 cm, 1 s leg noise)"),
+    Condition("text variant (the paper's description)", paper={"variant": "text"}),
+    Condition("crowded radio (ARGoS medium, 10 ticks/s)", env={"radio": "crowded"}),
     Condition("csma radio (Kilobot MAC)", env={"radio": "csma"}),
     Condition("aloha radio (per-broadcast bound)", env={"radio": "aloha"}),
+    Condition("range 11 cm", env={"r_comm_m": 0.11}),
+    Condition("range 12 cm", env={"r_comm_m": 0.12}),
+    Condition("leg noise every 0.1 s tick", env={"motion_noise_tau_s": 0.1}),
+    # robot effects no source measures (docs/RESULTS.md, "What no variant reproduces")
+    Condition("robot: distances read 20 % short (IR off the table)",
+              env={"distance_scale": 0.8}),
+    Condition("robot: distances read 20 % long", env={"distance_scale": 1.2}),
+    Condition("robot: light sensor gamma 0.7", env={"light_gamma": 0.7}),
+    Condition("robot: light sensor gamma 1.5", env={"light_gamma": 1.5}),
+    Condition("robot: motor spread 30 % (10 % default)", env={"calibration_spread": 0.3}),
+    Condition("robot: no motor spread", env={"calibration_spread": 0.0}),
+    Condition("text variant, distances 20 % short", env={"distance_scale": 0.8},
+              paper={"variant": "text"}),
 )
-"""The conditions of the study (the first is the default configuration; new ones go at the
-end, so the seeds of the others stay)."""
+"""The conditions of the study (the first is the default configuration; a condition's seeds
+depend on its place in this list, so new ones go at the end)."""
 
 COLUMNS = ("fig3c_giant", "fig5_spatial_trueness", "fig5_spatial_precision", "fig5_radius_m",
            "fig5_outside_giant", "fig5_z_col")

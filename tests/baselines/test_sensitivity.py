@@ -29,8 +29,8 @@ def test_rows_files_and_seeding(tmp_path):
     conds = (CONDITIONS[0], Condition("crowded", env={"radio": "crowded"}))
     rows = run_sensitivity(runs=2, disperse_s=30, full_s=40, conditions=conds, workers=1,
                            progress=False)
-    assert [r["name"] for r in rows] == ["default (nearest, independent, 10 cm, paper weights, "
-                                         "step noise)", "crowded"]
+    assert [r["name"] for r in rows] == [CONDITIONS[0].name, "crowded"]
+    assert CONDITIONS[0].env == {} and CONDITIONS[0].paper == {}  # the first is the default
     assert all(f"{c}_mean" in r and f"{c}_std" in r for r in rows for c in COLUMNS)
     assert rows[0] != rows[1]  # the radio changes the episodes
     again = run_sensitivity(runs=2, disperse_s=30, full_s=40, conditions=conds[:1], workers=1,
