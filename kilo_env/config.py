@@ -32,6 +32,7 @@ from kilo_env.fields import (
     field_from_dict,
     make_field,
 )
+from kilo_env.inbox import MAX_SENDERS
 from kilo_env.timing import per_step, steps_of
 
 RADIO_MODELS = ("independent", "crowded", "csma", "aloha")
@@ -56,6 +57,9 @@ SWARM_BOUNDS: dict[str, Bound] = {
     "substeps": Bound(1, 1_000, False,
                       "10 by default; 1000 resolves contacts every ms of a 1 s step"),
     "n_signals": Bound(1, 256, False, "one byte of the 9-byte Kilobot message payload [K12]"),
+    "max_senders": Bound(1, 1024, False,
+                         "12 [the exported firmware's table]; 1024 keeps the (B, N, C) inbox "
+                         "far from N x N at large N"),
     # lengths [m]
     "radius_m": Bound(1e-3, 1.0, False, "a Kilobot is 16.5 mm [K12]; 1 mm .. 1 m"),
     "wheelbase_m": Bound(1e-3, 1.0, False, "25 mm [ARGoS]; 1 mm .. 1 m"),
@@ -108,7 +112,7 @@ so no setting overflows (``dt_s=1e308``) or makes a model meaningless (``wheelba
 Integers are stored as Python ``int``, the rest as Python ``float`` (numpy scalars are
 converted, ``-0.0`` becomes ``0.0``); bools, strings, NaN and infinities are rejected."""
 
-_INT_FIELDS = ("n_robots", "substeps", "n_signals")
+INT_FIELDS = ("n_robots", "substeps", "n_signals", "max_senders")
 
 
 @dataclass(frozen=True)
@@ -206,6 +210,10 @@ class SwarmConfig:
     true light ``L`` (before the noise). 1 (the default) is a linear sensor; no source gives
     the Kilobot's curve, so other values are for sensitivity studies (the metrics always use
     the true field)."""
+    max_senders: int = MAX_SENDERS
+    """Distinct senders a robot averages per update window (:mod:`kilo_env.inbox`): by
+    default the exported firmware's table (``MAX_SENDERS`` = 12), so the simulated robot
+    and the real one average the same; the paper's model simulation (Fig. 4) lifts it."""
     n_signals: int = 4
     """Symbols a message can carry besides the estimate (the paper needs 3: dispersing,
     waiting, sharing)."""
@@ -224,7 +232,7 @@ class SwarmConfig:
     def __post_init__(self) -> None:
         for name, bound in SWARM_BOUNDS.items():
             value = getattr(self, name)
-            if name in _INT_FIELDS:
+            if name in INT_FIELDS:
                 value = _int_in(name, value, int(bound.low), int(bound.high))
             else:
                 value = _number_between(name, value, bound.low, bound.high,

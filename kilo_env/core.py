@@ -69,7 +69,7 @@ class SwarmSim:
     heard_sum      (B, N)       sum of their estimates
     inbox          Inbox        what each robot averages with: the latest estimate of each
                                 sender heard since its last estimate change, at most
-                                ``MAX_SENDERS`` (:mod:`kilo_env.inbox`)
+                                ``config.max_senders`` (:mod:`kilo_env.inbox`)
     nb_mask        (B, N, K)    which of the K listed neighbour slots are filled
     nb_dist_mm     (B, N, K)    distance estimates of the K nearest heard neighbours [mm]
     nb_estimate    (B, N, K)    their estimates [sensor units]
@@ -127,7 +127,7 @@ class SwarmSim:
         self.steps = np.zeros(b, dtype=np.int64)
         self.heard_count = np.zeros((b, n), dtype=np.int64)
         self.heard_sum = np.zeros((b, n))
-        self.inbox = inbox.empty_inbox(b, n)
+        self.inbox = inbox.empty_inbox(b, n, config.max_senders)
         self.nb_mask = np.zeros((b, n, k), dtype=bool)
         self.nb_dist_mm = np.zeros((b, n, k))
         self.nb_estimate = np.zeros((b, n, k))

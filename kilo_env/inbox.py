@@ -1,15 +1,16 @@
 """The inbox: what each robot averages with, collected over its whole update window.
 
-Owns: :data:`MAX_SENDERS` (the one limit on the senders a robot remembers, shared with the
-exported firmware's table, ``kilo_env.firmware.contract``), :class:`Inbox` and the merge of a
-step's delivered messages into it (numpy reference :func:`merge_numpy`, numba kernel
+Owns: :data:`MAX_SENDERS` (the size of the exported firmware's table,
+``kilo_env.firmware.contract``, and the default of ``SwarmConfig.max_senders``, the limit on
+the senders a robot remembers), :class:`Inbox` and the merge of a step's delivered messages
+into it (numpy reference :func:`merge_numpy`, numba kernel
 :func:`merge_kernel`).
 
 A Kilobot collects the messages it hears between two averaging iterations (the authors'
 firmware keeps the latest value of every sender in a table and clears it when it averages
 [FW]); so does the simulator: a robot's inbox holds the latest estimate of each distinct
 sender heard since the robot last changed its estimate (any update rule but ``HOLD``), the
-first :data:`MAX_SENDERS` senders only (later new senders are dropped; a listed sender's
+first ``max_senders`` senders only (later new senders are dropped; a listed sender's
 later message replaces its value). The averaging rules (:mod:`kilo_env.estimates`) read the
 inbox's count and sum, and every rule but ``HOLD`` empties it. Within one control step the
 arrival order of the messages is their loss draw ``u`` (uniform, independent of everything
@@ -30,7 +31,7 @@ MAX_SENDERS = 12
 
 
 class Inbox(NamedTuple):
-    """Every robot's inbox, ``(M, N)`` and ``(M, N, C)`` with ``C =`` :data:`MAX_SENDERS`."""
+    """Every robot's inbox, ``(M, N)`` and ``(M, N, C)`` with ``C = max_senders``."""
 
     count: np.ndarray  # (M, N) int64: senders listed
     total: np.ndarray  # (M, N) float: the sum of their values
@@ -38,9 +39,8 @@ class Inbox(NamedTuple):
     value: np.ndarray  # (M, N, C) float: its latest estimate
 
 
-def empty_inbox(m: int, n: int) -> Inbox:
-    """Empty inboxes of ``m`` swarms of ``n`` robots."""
-    c = MAX_SENDERS
+def empty_inbox(m: int, n: int, c: int = MAX_SENDERS) -> Inbox:
+    """Empty inboxes of ``m`` swarms of ``n`` robots, ``c`` senders each."""
     return Inbox(np.zeros((m, n), np.int64), np.zeros((m, n)), np.zeros((m, n, c), np.int64),
                  np.zeros((m, n, c)))
 

@@ -12,12 +12,11 @@ import numpy as np
 import pytest
 
 import kilo_env
-from kilo_env.config import SWARM_BOUNDS, SwarmConfig
+from kilo_env.config import INT_FIELDS, SWARM_BOUNDS, SwarmConfig
 from kilo_env.core import SwarmSim
 from kilo_env.env_config import ENV_BOUNDS, REWARD_WEIGHT_MAX, EnvConfig, env_config_from_kwargs
 from kilo_env.fields import RadialField
 
-INT_FIELDS = ("n_robots", "substeps", "n_signals")
 FLOAT_FIELDS = tuple(name for name in SWARM_BOUNDS if name not in INT_FIELDS)
 
 

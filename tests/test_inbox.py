@@ -119,3 +119,18 @@ def test_both_backends_step_the_same_inboxes():
     for a, c in zip(*runs, strict=True):
         np.testing.assert_array_equal(a, c)
     assert runs[0][1].max() <= MAX_SENDERS
+
+
+def test_max_senders_is_a_setting_and_the_export_refuses_another_table():
+    import kilo_env
+    from kilo_env.firmware.contract import Contract
+
+    sim = SwarmSim(SwarmConfig(n_robots=40, max_senders=39), backend="numpy")
+    sim.reset(seed=0)
+    assert sim.inbox.sender.shape == (1, 40, 39)
+    np.testing.assert_array_equal(sim.inbox.count, sim.heard_count)  # nobody left out
+    assert SwarmConfig().max_senders == MAX_SENDERS
+    with pytest.raises(ValueError, match="max_senders"):
+        SwarmConfig(max_senders=0)
+    with pytest.raises(ValueError, match="max_senders=12"):
+        Contract.for_env(kilo_env.parallel_env(n_robots=5, max_senders=20))

@@ -30,6 +30,7 @@ LAYER_OF = {
     "kilo_env.contacts": "simulation",
     "kilo_env.core": "simulation",
     "kilo_env.estimates": "simulation",
+    "kilo_env.inbox": "simulation",
     "kilo_env.fields": "simulation",
     "kilo_env.measure": "simulation",
     "kilo_env.messages": "simulation",

@@ -319,8 +319,10 @@ def consensus_on_static_graphs(positions: np.ndarray, r_comm_m: float, max_steps
     if pos.ndim != 3 or pos.shape[-1] != 2:
         raise ValueError(f"positions must have shape (B, N, 2), got {pos.shape}")
     b, n, _ = pos.shape
+    # the paper's model simulation: every neighbour averaged (no robot's table limit)
     cfg = SwarmConfig(n_robots=n, field=field_name, r_comm_m=float(r_comm_m), p_success=1.0,
-                      distance_noise_mm=0.0, light_noise=0.0, substeps=1)
+                      distance_noise_mm=0.0, light_noise=0.0, substeps=1,
+                      max_senders=max(1, n - 1))
     sim = SwarmSim(cfg, n_swarms=b, max_neighbours=1)
     sim.reset(seed=0)
     sim.pos[:] = pos

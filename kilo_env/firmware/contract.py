@@ -116,6 +116,9 @@ class Contract:
     def for_env(cls, env: Any, **kwargs: Any) -> Contract:
         """The contract of a kilo_env ParallelEnv (layout, r_comm, dt, episode length)."""
         swarm = env.config.swarm
+        if swarm.max_senders != NB_CAP:
+            raise ValueError(f"the firmware's table holds {NB_CAP} senders: export needs "
+                             f"max_senders={NB_CAP}, got {swarm.max_senders}")
         r_mm = swarm.r_comm_m * 1000.0
         if abs(r_mm - round(r_mm)) > 1e-9:
             raise ValueError(f"the firmware needs r_comm in whole mm, got {r_mm} mm")
