@@ -63,11 +63,13 @@ class Entry:
 
 
 def default_entries(t_sw: int = 80, ppo: Sequence[str] = ()) -> list[Entry]:
-    """paper, individual(t_sw), diffusion, random, then one entry per PPO model path."""
+    """paper (the firmware variant), paper(text), individual(t_sw), diffusion, random, then
+    one entry per PPO model path."""
     from kilo_env.baselines import make_policy
 
     entries = [
         Entry("paper", lambda env: make_policy("paper", env=env)),
+        Entry("paper(text)", lambda env: make_policy("paper", env=env, variant="text")),
         Entry(f"individual(t_sw={t_sw})", lambda env: make_policy("individual", env=env,
                                                                    t_sw=t_sw)),
         Entry("diffusion", lambda env: make_policy("diffusion", env=env)),
@@ -194,9 +196,11 @@ def _slug(name: str) -> str:
 
 
 def suite_policies(t_sw: int = 80, ppo: Sequence[str] = ()) -> list[PolicySpec]:
-    """paper, individual(t_sw), diffusion, random, then one spec per PPO model path (the
-    same line-up as :func:`default_entries`, as specs that run on workers)."""
+    """paper (the firmware variant), paper(text), individual(t_sw), diffusion, random, then
+    one spec per PPO model path (the same line-up as :func:`default_entries`, as specs that
+    run on workers)."""
     specs = [PolicySpec("paper", "paper"),
+             PolicySpec("paper(text)", "paper", {"variant": "text"}),
              PolicySpec(f"individual(t_sw={t_sw})", "individual", {"t_sw": int(t_sw)}),
              PolicySpec("diffusion", "diffusion"), PolicySpec("random", "random")]
     for path in ppo:

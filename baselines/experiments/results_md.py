@@ -1,17 +1,19 @@
-"""The key-number tables of ``docs/RESULTS.md``, generated from the figures' ``summary.json``.
+"""The number tables of ``docs/RESULTS.md``, generated from the data the commands wrote.
 
 Each table sits in RESULTS.md between ``<!-- generated:NAME -->`` and ``<!-- /generated -->``;
-:func:`render` makes it from the full runs of both controller variants, :func:`update`
+:func:`render` makes it from the full figure runs of both controller variants
+(``figures/summary_full.json``, ``figures/text/summary_full.json``), the sensitivity study
+(``figures/sensitivity.json``) and the radio study (``figures/radio.json``); :func:`update`
 rewrites the blocks in place, and ``tests/baselines/test_results_md.py`` fails when the file
-and the summaries disagree. Rerun after ``kilo-env figures``::
+and the data disagree. Rerun after any of those commands::
 
-    python -m kilo_env.baselines.experiments.results_md docs/RESULTS.md \\
-        docs/figures/summary_full.json docs/figures/text/summary_full.json
+    python -m kilo_env.baselines.experiments.results_md docs
 """
 
 from __future__ import annotations
 
 import json
+import math
 import re
 import sys
 from collections.abc import Callable
@@ -29,6 +31,9 @@ PAPER = {
 """What the paper reports, where it gives a number or a clear statement (Sec. IV)."""
 
 Summary = dict[str, Any]
+DATA = {"firmware": "figures/summary_full.json", "text": "figures/text/summary_full.json",
+        "sensitivity": "figures/sensitivity.json", "radio": "figures/radio.json"}
+"""Where the data live, relative to ``docs/``."""
 
 
 def _f(x: float, digits: int = 3) -> str:
@@ -88,6 +93,56 @@ def _fig6(s: dict[str, Summary]) -> str:
     return _table(rows)
 
 
+def _fig4(d: dict[str, Any]) -> str:
+    k4 = d["firmware"]["key_numbers"]["fig4"]
+    sizes = list(k4)
+    rows = [("1000 graphs per point (Eq. 1; no controller, so no variant)", *sizes)]
+    for label, fn in (
+            ("steady E_P at the lowest / highest mean degree",
+             lambda k: f"{_f(k['ep_steady'][0])} / {_f(k['ep_steady'][-1])}"),
+            ("peak of t_ss [iterations] at mean degree",
+             lambda k: f"{_f(k['peak_t_ss'])} at {_f(k['peak_mean_degree'])}"),
+            ("t_ss at the lowest / highest degree",
+             lambda k: f"{_f(k['t_ss_mean'][0])} / {_f(k['t_ss_mean'][-1])}"),
+            ("fraction of connected graphs at the peak",
+             lambda k: _f(k["frac_connected_at_peak"]))):
+        rows.append((label, *(fn(k4[n]) for n in sizes)))
+    return _table(rows)
+
+
+def _walltime(d: dict[str, Any]) -> str:
+    rows = [("full run, 2 cores", "firmware [s]", "text [s]")]
+    fw, tx = (d[v]["wall_time_s"] for v in ("firmware", "text"))
+    for key in fw:
+        rows.append((key, _f(fw[key], 4), _f(tx.get(key, math.nan), 4)))
+    return _table(rows)
+
+
+def _sensitivity(d: dict[str, Any]) -> str:
+    rows = [("condition (5 runs each)", "Fig. 3c giant (of 40)", "Fig. 5 mean radius [m]",
+             "Fig. 5 E_T (positions)", "E_P (positions)", "outside the giant", "z_col")]
+    for r in d["sensitivity"]["rows"]:
+        rows.append((r["name"], *(f"{_f(r[c + '_mean'])} ± {_f(r[c + '_std'], 2)}" for c in (
+            "fig3c_giant", "fig5_radius_m", "fig5_spatial_trueness", "fig5_spatial_precision",
+            "fig5_outside_giant", "fig5_z_col"))))
+    paper = d["sensitivity"]["paper"]
+    rows.append(("paper", _f(paper["fig3c_giant"]), _f(paper["fig5_radius_m"]), "", "", "",
+                 ""))
+    return _table(rows)
+
+
+def _radio(d: dict[str, Any]) -> str:
+    rows = [("radio (16 runs each)", "heard / s (start patch)", "Fig. 3 giant at 180 s",
+             "Fig. 3 giant at 300 s", "Fig. 3 mean degree at 300 s", "Fig. 5 E_A (positions)",
+             "Fig. 5 E_P (positions)", "Fig. 5 mean radius [m]")]
+    for r in d["radio"]["rows"]:
+        rows.append((r["name"], _f(r["heard_per_s_mean"]),
+                     *(f"{_f(r[c + '_mean'])} ± {_f(r[c + '_std'], 2)}" for c in (
+                         "fig3_giant_180s", "fig3_giant_end", "fig3_mean_degree_end",
+                         "fig5_spatial_accuracy", "fig5_spatial_precision", "fig5_radius_m"))))
+    return _table(rows)
+
+
 def _table(rows: list[tuple[str, ...]]) -> str:
     head, *body = rows
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -95,48 +150,60 @@ def _table(rows: list[tuple[str, ...]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-RENDERERS: dict[str, Callable[[dict[str, Summary]], str]] = {
-    "fig3": _fig3,
-    "fig5": lambda s: _errors("fig5", s),
-    "fig6": _fig6,
-    "fig7": lambda s: _errors("fig7", s),
+def _variants(fn: Callable[[dict[str, Summary]], str]) -> Callable[[dict[str, Any]], str]:
+    return lambda d: fn({v: d[v] for v in ("firmware", "text")})
+
+
+RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
+    "walltime": _walltime,
+    "fig3": _variants(_fig3),
+    "fig4": _fig4,
+    "fig5": _variants(lambda s: _errors("fig5", s)),
+    "fig6": _variants(_fig6),
+    "fig7": _variants(lambda s: _errors("fig7", s)),
+    "sensitivity": _sensitivity,
+    "radio": _radio,
 }
 """One table per block name."""
 
 
-def load(paths: dict[str, str | Path]) -> dict[str, Summary]:
-    """``{variant: summary}`` from ``{variant: path}`` (checked: a full run of that variant)."""
+def load(docs: str | Path) -> dict[str, Any]:
+    """Every data file of :data:`DATA` under ``docs``; the two figure summaries are checked
+    to be the full runs of their variants."""
     out = {}
-    for variant, path in paths.items():
-        data = json.loads(Path(path).read_text())
-        if data.get("variant", "firmware") != variant or data.get("preset") != "full":
-            raise ValueError(f"{path} is not the full run of the {variant} variant "
+    for name, rel in DATA.items():
+        path = Path(docs) / rel
+        data = json.loads(path.read_text())
+        if name in ("firmware", "text") and (data.get("variant") != name
+                                             or data.get("preset") != "full"):
+            raise ValueError(f"{path} is not the full run of the {name} variant "
                              f"(preset {data.get('preset')!r}, variant {data.get('variant')!r})")
-        out[variant] = data
+        out[name] = data
     return out
 
 
-def render(summaries: dict[str, Summary]) -> dict[str, str]:
-    """Every block's table."""
-    return {name: fn(summaries) for name, fn in RENDERERS.items()}
+def render(data: dict[str, Any]) -> dict[str, str]:
+    """Every block's table from :func:`load`'s data."""
+    return {name: fn(data) for name, fn in RENDERERS.items()}
 
 
-def update(text: str, summaries: dict[str, Summary]) -> str:
+def update(text: str, data: dict[str, Any]) -> str:
     """``text`` with every generated block replaced by its table."""
-    tables = render(summaries)
+    tables = render(data)
     return BLOCK.sub(lambda m: m.group(1) + tables[m.group(2)] + m.group(4), text)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
-    if len(args) != 3:
-        print("usage: python -m kilo_env.baselines.experiments.results_md RESULTS.md "
-              "FIRMWARE_SUMMARY TEXT_SUMMARY", file=sys.stderr)
+    if len(args) != 1:
+        print("usage: python -m kilo_env.baselines.experiments.results_md DOCS_DIR",
+              file=sys.stderr)
         return 2
-    path = Path(args[0])
-    summaries = load({"firmware": args[1], "text": args[2]})
+    docs = Path(args[0])
+    path = docs / "RESULTS.md"
+    data = load(docs)
     with atomic_write(path, "w") as fh:
-        fh.write(update(path.read_text(), summaries))
+        fh.write(update(path.read_text(), data))
     print(f"updated {path}")
     return 0
 

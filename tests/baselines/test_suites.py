@@ -223,7 +223,8 @@ def test_cli_compare_suite(tmp_path, capsys):
                  "giant"):
         assert word in text
     data = json.loads((out / "suite_paper.json").read_text())
-    assert set(data["policies"]) == {"paper", "individual(t_sw=80)", "diffusion", "random"}
+    assert set(data["policies"]) == {"paper", "paper(text)", "individual(t_sw=80)",
+                                     "diffusion", "random"}
     assert (out / "suite_paper.png").stat().st_size > 5000
 
 

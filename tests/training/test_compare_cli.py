@@ -23,8 +23,8 @@ def test_compare_writes_table_json_and_plot(tmp_path, capsys):
         assert f"| {name}" in table
     data = json.loads((out / "compare.json").read_text())
     assert data["episodes"] == 2 and data["env"]["n_robots"] == 6
-    assert set(data["final"]) == {"paper", "individual(t_sw=80)", "diffusion", "random",
-                                  "ppo(run)"}
+    assert set(data["final"]) == {"paper", "paper(text)", "individual(t_sw=80)", "diffusion",
+                                  "random", "ppo(run)"}
     assert (out / "error_curves.png").stat().st_size > 1000
     assert (out / "ppo_run" / "summary.json").is_file()
     assert "E_A info" in capsys.readouterr().out
