@@ -12,6 +12,7 @@ and the data disagree. Rerun after any of those commands::
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import re
@@ -32,8 +33,11 @@ PAPER = {
 
 Summary = dict[str, Any]
 DATA = {"firmware": "figures/summary_full.json", "text": "figures/text/summary_full.json",
-        "sensitivity": "figures/sensitivity.json", "radio": "figures/radio.json"}
+        "sensitivity": "figures/sensitivity.json", "radio": "figures/radio.json",
+        "firmware_fig5_csv": "figures/fig5_radial_timeseries.csv",
+        "text_fig5_csv": "figures/text/fig5_radial_timeseries.csv"}
 """Where the data live, relative to ``docs/``."""
+VARIANT_NAMES = ("firmware", "text")
 
 
 def _f(x: float, digits: int = 3) -> str:
@@ -78,6 +82,39 @@ def _errors(fig: str, s: dict[str, Summary]) -> str:
                      *(_f(v["key_numbers"]["fig5"]["phase_times_s"]["phototaxis_half"])
                        for v in s.values())))
     return _table(rows)
+
+
+CONSENSUS_KEYS = (("time_to_consensus_s", "time to consensus [s] (change of E_P < 1e-4)"),
+                  ("precision_error_norm", "E_P of the estimates, whole swarm"),
+                  ("giant_precision_error_norm", "E_P of the estimates inside the giant component"),
+                  ("components_disagreeing", "components that disagree with the giant one"),
+                  ("giant_component", "giant component"),
+                  ("robots_isolated", "isolated robots (no one within r_comm)"))
+
+
+def _consensus(d: dict[str, Any]) -> str:
+    """Fig. 5's consensus metrics at the end of every run, from the timeseries CSVs."""
+    rows = [("Fig. 5, end (mean over runs)", *VARIANT_NAMES)]
+    ends = {v: _last_rows(d[f"{v}_fig5_csv"]) for v in VARIANT_NAMES}
+    for key, label in CONSENSUS_KEYS:
+        cells = []
+        for v in VARIANT_NAMES:
+            vals = [float(r[key]) for r in ends[v]]
+            reached = [x for x in vals if math.isfinite(x)]
+            cell = _f(sum(reached) / len(reached), 3) if reached else "not reached"
+            if key == "time_to_consensus_s":
+                cell += f" ({len(reached)} of {len(vals)} runs)"
+            cells.append(cell)
+        rows.append((label, *cells))
+    return _table(rows)
+
+
+def _last_rows(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    """The last recorded row of every run."""
+    last: dict[str, dict[str, str]] = {}
+    for r in rows:
+        last[r["run"]] = r
+    return list(last.values())
 
 
 def _fig6(s: dict[str, Summary]) -> str:
@@ -159,6 +196,7 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "fig3": _variants(_fig3),
     "fig4": _fig4,
     "fig5": _variants(lambda s: _errors("fig5", s)),
+    "fig5_consensus": _consensus,
     "fig6": _variants(_fig6),
     "fig7": _variants(lambda s: _errors("fig7", s)),
     "sensitivity": _sensitivity,
@@ -173,6 +211,10 @@ def load(docs: str | Path) -> dict[str, Any]:
     out = {}
     for name, rel in DATA.items():
         path = Path(docs) / rel
+        if path.suffix == ".csv":
+            with path.open(newline="") as fh:
+                out[name] = list(csv.DictReader(fh))
+            continue
         data = json.loads(path.read_text())
         if name in ("firmware", "text") and (data.get("variant") != name
                                              or data.get("preset") != "full"):

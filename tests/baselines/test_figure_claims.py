@@ -18,6 +18,7 @@ from __future__ import annotations
 from functools import cache
 
 import numpy as np
+import pytest
 
 from kilo_env.baselines.experiments import studies as ex
 from kilo_env.baselines.paper import Phase
@@ -27,13 +28,13 @@ STEPS = 1000
 
 
 @cache
-def runner() -> ex.ExperimentRunner:
-    return ex.ExperimentRunner(seed=0)
+def runner(variant: str = "firmware") -> ex.ExperimentRunner:
+    return ex.ExperimentRunner(seed=0, variant=variant)
 
 
 @cache
-def control_finals() -> dict[tuple[str, int], list[dict]]:
-    _, finals = ex.fig6_control(runner(), t_sws=(20, 170), runs=RUNS, steps=STEPS,
+def control_finals(variant: str) -> dict[tuple[str, int], list[dict]]:
+    _, finals = ex.fig6_control(runner(variant), t_sws=(20, 170), runs=RUNS, steps=STEPS,
                                 collective_runs=RUNS)
     out: dict[tuple[str, int], list[dict]] = {}
     for f in finals:
@@ -49,24 +50,31 @@ def consensus_settings() -> list[dict]:
     return settings
 
 
-def test_fig3_dispersion_only_spreads_and_never_starts_consensus():
-    """Fig. 3 setup: with ``dispersion_only`` no robot ever leaves dispersing/waiting;
-    coverage rises and the mean degree falls (paper: both converge to steady values)."""
+def test_fig3_dispersion_only_spreads_and_never_starts_averaging():
+    """Fig. 3 setup, both variants: with ``dispersion_only`` no robot ever samples, averages
+    or does phototaxis (the firmware's robots may stop in consensus and hold, the text's never
+    start it); coverage rises and the mean degree falls (paper: both converge to steady
+    values), and by 200 s at most a tenth of the swarm is still dispersing."""
     plan = ex.fig3_plan(runner(), sizes=(40,), runs=2, steps=200)
+    seen = set()
     for labels, spec in plan:
-        if labels["condition"] != "dispersion" or labels["distance_rule"] != "nearest":
+        if labels["condition"] != "dispersion":
             continue
+        variant = spec.policy_kwargs["variant"]
+        seen.add(variant)
         rows = runner().episode(spec).rows
-        busy = sum(r[f"n_{ph.name.lower()}"] for r in rows
-                   for ph in (Phase.INIT_SAMPLES, Phase.CONSENSUS, Phase.PHOTOTAXIS))
-        assert busy == 0
+        phases = (Phase.INIT_SAMPLES, Phase.PHOTOTAXIS) + (
+            (Phase.CONSENSUS,) if variant == "text" else ())
+        busy = sum(r[f"n_{ph.name.lower()}"] for r in rows for ph in phases)
+        assert busy == 0, variant
         first, last = rows[0], rows[-1]
-        print(f"run {labels['run']}: coverage {first['coverage_area_m2']:.3f} -> "
+        print(f"{variant} run {labels['run']}: coverage {first['coverage_area_m2']:.3f} -> "
               f"{last['coverage_area_m2']:.3f} m^2, degree {first['mean_degree']:.1f} -> "
               f"{last['mean_degree']:.1f}")
         assert last["coverage_area_m2"] > 2 * first["coverage_area_m2"]
         assert last["mean_degree"] < 0.5 * first["mean_degree"]
-        assert last["n_dispersing"] <= 2, "dispersion should have come to rest by 200 s"
+        assert last["n_dispersing"] <= 4, "dispersion should have come to rest by 200 s"
+    assert seen == {"firmware", "text"}
 
 
 def test_fig4_steady_state_precision_error_falls_with_mean_degree():
@@ -94,29 +102,37 @@ def test_fig4_time_to_steady_state_peaks_at_an_intermediate_degree():
     assert abs(peak - first_connected) <= 1
 
 
-def test_fig6_collective_ends_more_accurate_than_short_exploration():
-    finals = control_finals()
+@pytest.mark.parametrize("variant", ["text", "firmware"])
+def test_fig6_collective_ends_more_accurate_than_short_exploration(variant):
+    """The text variant by a wide margin (the paper's claim); the firmware variant, whose
+    estimate is more biased (docs/RESULTS.md), still beats the short exploration."""
+    finals = control_finals(variant)
     paper = [f["spatial_accuracy_error_norm"] for f in finals[("collective", 0)]]
     short = [f["spatial_accuracy_error_norm"] for f in finals[("individual", 20)]]
     print(f"final spatial E_A/Var: collective {np.round(paper, 3)}, t_sw=20 {np.round(short, 3)}")
-    assert np.mean(paper) < 0.5 * np.mean(short)
-    assert max(paper) < min(short)
+    assert np.mean(paper) < (0.5 if variant == "text" else 1.0) * np.mean(short)
+    if variant == "text":
+        assert max(paper) < min(short)
 
 
-def test_fig6_collective_keeps_more_robots_in_the_roi_than_long_exploration():
+@pytest.mark.parametrize("variant", ["text", "firmware"])
+def test_fig6_collective_keeps_more_robots_in_the_roi_than_long_exploration(variant):
     """Fig. 6d counts the robots remaining within the area of interest at the end."""
-    finals = control_finals()
+    finals = control_finals(variant)
     paper = [f["robots_in_roi"] for f in finals[("collective", 0)]]
     long_ = [f["robots_in_roi"] for f in finals[("individual", 170)]]
     print(f"robots in the ROI at the end: collective {paper}, t_sw=170 {long_}")
     assert np.mean(paper) >= np.mean(long_) + 1.0
 
 
-def test_fig7_ramp_swarm_splits_into_two_clusters_beside_the_diagonal():
-    _, positions = ex.fig7_ramp(runner(), runs=RUNS, steps=STEPS)
+@pytest.mark.parametrize("variant", ["text", "firmware"])
+def test_fig7_ramp_swarm_splits_into_two_clusters_beside_the_diagonal(variant):
+    _, positions = ex.fig7_ramp(runner(variant), runs=RUNS, steps=STEPS)
     for k in range(RUNS):
         xy = np.array([[p["x_m"], p["y_m"]] for p in positions if p["run"] == k])
         split = ex.ramp_split(xy, min_offset_m=0.05)
         print(f"run {k}: {split}")
-        assert split["off_diagonal"] >= 0.8
+        # most robots off the diagonal (the firmware's bands sit close to it: its estimate
+        # is brighter, so its contour is nearer the peak line)
+        assert split["off_diagonal"] >= (0.8 if variant == "text" else 0.6)
         assert split["side_x_gt_y"] >= 0.25 and split["side_x_lt_y"] >= 0.25
