@@ -173,6 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from kilo_env.training.cli import (
         add_compare_arguments,
+        add_protocol_arguments,
         add_rllib_arguments,
         add_train_arguments,
     )
@@ -182,6 +183,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_rllib_arguments(train)
     add_compare_arguments(sub.add_parser(
         "compare", help="paper, controls, random and PPO on the same episodes, one table"))
+    add_protocol_arguments(sub)
     from kilo_env.firmware.cli import add_export_parser
 
     add_export_parser(sub)
@@ -412,6 +414,10 @@ def _dispatch(args: argparse.Namespace) -> int:
 
         return (training_cli.run_train if args.command == "train"
                 else training_cli.run_compare)(args)
+    if args.command == "protocol":
+        from kilo_env.training import cli as training_cli
+
+        return training_cli.run_protocol(args)
     if args.command == "export":
         from kilo_env.firmware.cli import run_export
 
@@ -466,6 +472,11 @@ def check_arguments(args: argparse.Namespace) -> None:
         if command == "train" and getattr(args, "config", None) is not None and not getattr(
                 args, "resume", False):
             check_config_file(args.config)
+    elif command == "protocol":
+        from kilo_env.training.cli import check_protocol_arguments
+
+        check_protocol_arguments(args)
+        check_writable_dir(args.out, "--out")
     elif command == "export":
         check_writable_dir(args.out, "--out")
     elif command == "bench":

@@ -16,6 +16,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from kilo_env.checks import int_at_least, positive_int
 from kilo_env.config import FIELD_CHOICES
@@ -30,6 +31,15 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
         "default recipe, overridden by --config FILE (JSON or TOML, the keys of "
         "DIR/config.json), overridden by the flags. Writes DIR/config.json, DIR/model.zip, "
         "DIR/vecnormalize.pkl, checkpoints in DIR/checkpoints and TensorBoard logs in DIR/tb.")
+    parser.add_argument("--seed", type=int, default=None, help="run seed (default 0)")
+    parser.add_argument("--out", type=Path, required=True, help="run directory")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its newest checkpoint")
+    return _add_run_flags(parser)
+
+
+def _add_run_flags(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """The config flags ``train`` and ``protocol train`` share."""
     parser.add_argument("--robots", type=positive_int, default=None,
                         help="swarm size of the final curriculum stage (default 40)")
     parser.add_argument("--field", choices=FIELD_CHOICES, default=None,
@@ -37,10 +47,6 @@ def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                         "the training distribution at every reset)")
     parser.add_argument("--total-steps", type=positive_int, default=None,
                         help="agent-steps (samples) to train for")
-    parser.add_argument("--seed", type=int, default=None, help="run seed (default 0)")
-    parser.add_argument("--out", type=Path, required=True, help="run directory")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the run in --out from its newest checkpoint")
     parser.add_argument("--config", type=Path, default=None,
                         help="a JSON or TOML config file (see DIR/config.json of any run)")
     parser.add_argument("--checkpoint-every", type=positive_int, default=None,
@@ -316,6 +322,161 @@ def run_suite_compare(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------------- protocol
+def add_protocol_arguments(subparsers: Any) -> argparse.ArgumentParser:
+    """``kilo-env protocol train`` (the recipe on K seeds) and ``kilo-env protocol evaluate``
+    (mean, IQM and probability of improvement with intervals), on ``subparsers``."""
+    from kilo_env.training.protocol import MIN_EPISODES
+
+    proto = subparsers.add_parser(
+        "protocol", help="train on K seeds; evaluate with intervals (mean, IQM, PoI)",
+        description="The evaluation protocol of docs/TRAINING.md (Agarwal et al. 2021): "
+        "'protocol train' trains one recipe on several seeds, 'protocol evaluate' scores "
+        "policies on a suite with intervals.")
+    sub = proto.add_subparsers(dest="protocol_command", required=True)
+    tr = sub.add_parser(
+        "train", help="train the recipe on K seeds into OUT/seed<S>",
+        description="Train the default recipe (or --config FILE, with the flags' overrides) "
+        "once per seed, one after another, into OUT/seed<S> (each a `kilo-env train` run "
+        "directory). A rerun skips the seeds whose final model is written and resumes a "
+        "partial one from its newest checkpoint. One line per seed when it starts and ends.")
+    tr.add_argument("--seeds", required=True, metavar="S,S,...",
+                    help="training seeds, e.g. 0,1,2 (integers >= 0, no repeats)")
+    tr.add_argument("--out", type=Path, required=True, metavar="DIR",
+                    help="folder of the seed runs (DIR/seed0, DIR/seed1, ...)")
+    _add_run_flags(tr)
+    ev = sub.add_parser(
+        "evaluate", help="mean, IQM and probability of improvement with 95 %% intervals",
+        description="Play every policy on the fixed episodes of a suite and report per policy "
+        "the mean and the interquartile mean (IQM) of the final spatial E_A / Var_ROI over "
+        "(training seed x field x episode), each with a stratified-bootstrap percentile "
+        "interval (strata = fields), and the probability of improvement (PoI, lower E_A is "
+        "better) over the reference policy with its interval. A directory of seed runs "
+        "(--ppo DIR with DIR/seed<S>/model.zip) is one policy whose runs are its seeds. "
+        "Episode seeds come from --seed and the suite, never from a training seed. Writes "
+        "OUT/protocol_SUITE.md (the table), .json (every per-episode score) and .png.")
+    ev.add_argument("--suite", action="append", default=None, metavar="NAME",
+                    help="paper, train or test (repeat or 'paper,test' for several; "
+                    "default test)")
+    ev.add_argument("--policy", action="append", default=None, metavar="NAME[:K=V,...]",
+                    help="a scripted policy with its keywords, e.g. paper, paper:variant=text, "
+                    "individual:t_sw=80 (repeatable; default paper and paper:variant=text)")
+    ev.add_argument("--ppo", action="append", default=[], metavar="DIR",
+                    help="a PPO model: a folder of seed runs DIR/seed<S> (one policy, its "
+                    "seeds as runs), a run directory or a model .zip (repeatable)")
+    ev.add_argument("--reference", default="paper", metavar="LABEL",
+                    help="the policy the probability of improvement is against (default "
+                    "paper, the firmware variant; added if not given)")
+    ev.add_argument("--episodes", type=positive_int, default=MIN_EPISODES, metavar="N",
+                    help=f"episodes per field and run, at least {MIN_EPISODES} (default "
+                    f"{MIN_EPISODES})")
+    ev.add_argument("--max-cycles", type=positive_int, default=None, metavar="N",
+                    help="control steps per episode (default: the suite's, 1000)")
+    ev.add_argument("--robots", type=positive_int, default=None, metavar="N",
+                    help="swarm size (default: the suite's, 40)")
+    ev.add_argument("--fields", default=None, metavar="NAME,...",
+                    help="only these fields of the suite (each keeps its seeds)")
+    ev.add_argument("--seed", type=int, default=0,
+                    help="evaluation seed: the episodes' and the bootstrap's (default 0)")
+    ev.add_argument("--reps", type=positive_int, default=10_000, metavar="N",
+                    help="bootstrap resamples, at least 100 (default 10000)")
+    ev.add_argument("--workers", type=positive_int, default=None, metavar="N",
+                    help="parallel worker processes (default: all local cores; 1 runs in "
+                    "this process)")
+    ev.add_argument("--out", type=Path, default=Path("out/protocol"), metavar="DIR",
+                    help="output folder (default out/protocol)")
+    ev.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return proto
+
+
+def check_protocol_arguments(args: argparse.Namespace) -> None:
+    """What ``kilo-env protocol`` can check before any work: ValueError naming the flag."""
+    from kilo_env.training.protocol import MIN_EPISODES, parse_seeds
+
+    if args.protocol_command == "train":
+        parse_seeds(args.seeds)
+        if args.out.exists() and not args.out.is_dir():
+            raise ValueError(f"--out {args.out} is a file, not a folder")
+        if args.config is not None:
+            from kilo_env.cli import check_config_file
+
+            check_config_file(args.config)
+    else:
+        if args.episodes < MIN_EPISODES:
+            raise ValueError(f"--episodes must be >= {MIN_EPISODES} (the protocol's minimum "
+                             f"per field), got {args.episodes}")
+        if args.reps < 100:
+            raise ValueError(f"--reps must be >= 100, got {args.reps}")
+
+
+def run_protocol(args: argparse.Namespace) -> int:
+    """``kilo-env protocol train`` / ``evaluate``; ValueError (one line, exit 2) for bad
+    input."""
+    check_protocol_arguments(args)
+    if args.protocol_command == "train":
+        return _protocol_train(args)
+    return _protocol_evaluate(args)
+
+
+def _protocol_train(args: argparse.Namespace) -> int:
+    from kilo_env.training.protocol import parse_seeds, train_seeds
+
+    seeds = parse_seeds(args.seeds)
+    ns = argparse.Namespace(**{**vars(args), "resume": False, "seed": None})
+    config = config_from_args(ns)  # ValueError names a bad --config / flag
+    t0 = time.perf_counter()
+    try:
+        models = train_seeds(config, seeds, args.out, progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"kilo-env protocol train: interrupted; the newest checkpoint of the running "
+              f"seed is kept; run the same command again to continue ({args.out})",
+              file=sys.stderr)
+        return 130
+    print(f"{len(models)} seed(s) trained in {time.perf_counter() - t0:.0f} s; models: "
+          + ", ".join(str(m) for m in models))
+    return 0
+
+
+def _protocol_evaluate(args: argparse.Namespace) -> int:
+    from kilo_env.baselines.experiments.suites import parse_suite_names
+    from kilo_env.training.protocol import (
+        evaluate_protocol,
+        format_protocol_table,
+        parse_policy,
+        ppo_runs,
+        write_protocol_outputs,
+    )
+
+    names = parse_suite_names(args.suite or ["test"])
+    texts = args.policy if args.policy is not None else ["paper", "paper:variant=text"]
+    policies = [parse_policy(t) for t in texts]
+    policies += [ppo_runs(p) for p in args.ppo]
+    labels = [p.label for p in policies]
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"each policy may be given once, got {labels}")
+    if args.reference not in labels:
+        ref = parse_policy(args.reference)  # ValueError for an unknown reference
+        if ref.label != args.reference:
+            raise ValueError(f"--reference {args.reference!r}: give the policy's label "
+                             f"({ref.label})")
+        policies.insert(0, ref)
+    fields = None if args.fields is None else [f.strip() for f in args.fields.split(",")
+                                               if f.strip()]
+    t0 = time.perf_counter()
+    for name in names:
+        result = evaluate_protocol(policies, name, seed=args.seed, episodes=args.episodes,
+                                   reference=args.reference, max_cycles=args.max_cycles,
+                                   robots=args.robots, fields=fields, reps=args.reps,
+                                   workers=args.workers, progress=not args.no_progress)
+        md, js, png = write_protocol_outputs(result, args.out)
+        print(format_protocol_table(result))
+        print(f"wrote {md}, {js}" + (f", {png}" if png else ""))
+        print()
+    print(f"{len(policies)} policies on suite(s) {', '.join(names)} in "
+          f"{time.perf_counter() - t0:.0f} s")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m kilo_env.training.cli")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -329,5 +490,5 @@ if __name__ == "__main__":  # pragma: no cover
     raise SystemExit(main())
 
 
-__all__ = ["add_compare_arguments", "add_train_arguments", "config_from_args", "main",
-           "run_compare", "run_train"]
+__all__ = ["add_compare_arguments", "add_protocol_arguments", "add_train_arguments",
+           "config_from_args", "main", "run_compare", "run_protocol", "run_train"]
