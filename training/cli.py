@@ -420,6 +420,7 @@ def run_protocol(args: argparse.Namespace) -> int:
 
 def _protocol_train(args: argparse.Namespace) -> int:
     from kilo_env.training.protocol import parse_seeds, train_seeds
+    from kilo_env.training.train import TrainingInterrupted
 
     seeds = parse_seeds(args.seeds)
     ns = argparse.Namespace(**{**vars(args), "resume": False, "seed": None})
@@ -427,10 +428,9 @@ def _protocol_train(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     try:
         models = train_seeds(config, seeds, args.out, progress=not args.no_progress)
-    except KeyboardInterrupt:
-        print(f"kilo-env protocol train: interrupted; the newest checkpoint of the running "
-              f"seed is kept; run the same command again to continue ({args.out})",
-              file=sys.stderr)
+    except (TrainingInterrupted, KeyboardInterrupt) as stop:
+        print(f"kilo-env protocol train: {stop or 'interrupted'}; run the same command "
+              f"again to continue ({args.out})", file=sys.stderr)
         return 130
     print(f"{len(models)} seed(s) trained in {time.perf_counter() - t0:.0f} s; models: "
           + ", ".join(str(m) for m in models))
