@@ -11,6 +11,7 @@ from __future__ import annotations
 import re
 import shutil
 import subprocess
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -21,11 +22,18 @@ __all__ = [
     "FLASH_FREE",
     "KILOLIB_BLANK_TEXT",
     "KILOLIB_RAM_ESTIMATE",
+    "MLP_CODE_BYTES",
+    "MLP_CODE_PER_LAYER",
+    "MLP_RAM_BYTES",
     "RAM_BUDGET",
+    "NetworkFootprint",
     "Sizes",
     "ToolchainMissing",
     "avr_size",
+    "check_network_fits",
     "make",
+    "max_hidden_width",
+    "network_footprint",
     "require_tools",
     "run_firmware_host",
     "run_host_replay",
@@ -49,6 +57,101 @@ part of a program, which the shim build leaves out."""
 KILOLIB_RAM_ESTIMATE = 64
 """kilolib's own data + bss [B], estimated from the globals its source declares (message
 buffers, clock, calibration, callbacks, receive state): not measured."""
+
+
+MLP_CODE_BYTES = 5_005
+"""Own flash of an exported PPO firmware besides the network's tables and the per-layer
+code [B]: ``main.c``, ``ke_obs.c``, ``ke_estimate.c``, ``mlp.c`` (the shim build minus the
+empty program, ``avr-gcc -Os``). Measured: 75-16-16-14, 75-64-64-14, 75-96-96-14, 75-64-14 and
+75-32-32-32-14 networks are 5,005 B + 28 B per dense layer + their tables, to the byte
+(tests/firmware/test_avr.py checks the estimate against avr-size)."""
+MLP_CODE_PER_LAYER = 28
+"""Flash of one dense layer's call (``KE_MLP_LAYERS``) [B]."""
+MLP_RAM_BYTES = 427
+"""Own data + bss of an exported PPO firmware besides the two activation buffers and the
+logits [B] (measured as :data:`MLP_CODE_BYTES`)."""
+
+
+@dataclass(frozen=True)
+class NetworkFootprint:
+    """Estimated size of an integer actor (:class:`~kilo_env.firmware.qnet.QuantNet`) on the
+    ATmega328P: flash of the firmware's own part and data + bss of the robot program."""
+
+    widths: tuple[int, ...]
+    table_bytes: int
+    """Flash of the tables of ``ke_weights.h``: int8 weights, int32 row multipliers and
+    biases, the 19 B per input of the input map, the tanh table."""
+    weight_bytes: int
+    """Of which the int8 weights."""
+    flash_bytes: int
+    """The firmware's own flash: the tables plus the code (:data:`MLP_CODE_BYTES`)."""
+    ram_bytes: int
+    """data + bss of the robot program, kilolib's estimate included."""
+
+    @property
+    def flash_budget(self) -> int:
+        """The flash the firmware may use: 28,672 B below the bootloader minus kilolib's."""
+        return FLASH_FREE - KILOLIB_BLANK_TEXT
+
+    @property
+    def fits(self) -> bool:
+        return self.flash_bytes <= self.flash_budget and self.ram_bytes <= RAM_BUDGET
+
+
+def network_footprint(widths: Sequence[int], tanh_entries: int | None = None
+                      ) -> NetworkFootprint:
+    """The :class:`NetworkFootprint` of an actor with layer widths ``widths`` (inputs,
+    hidden..., outputs), laid out as ``kilo_env.firmware.qnet`` writes it."""
+    widths = tuple(int(w) for w in widths)
+    if len(widths) < 2 or min(widths) < 1:
+        raise ValueError(f"widths must be (inputs, ..., outputs) >= 1, got {widths}")
+    if tanh_entries is None:
+        from kilo_env.firmware.qnet import tanh_table
+
+        tanh_entries = len(tanh_table())
+    layers = list(zip(widths[:-1], widths[1:], strict=True))
+    weights = sum(n_in * n_out for n_in, n_out in layers)
+    tables = weights + sum(8 * n_out for _, n_out in layers) + 19 * widths[0] \
+        + 2 * int(tanh_entries)
+    flash = tables + MLP_CODE_BYTES + MLP_CODE_PER_LAYER * len(layers)
+    ram = MLP_RAM_BYTES + 4 * max(widths) + 4 * widths[-1] + KILOLIB_RAM_ESTIMATE
+    return NetworkFootprint(widths, tables, weights, flash, ram)
+
+
+def max_hidden_width(n_in: int, n_out: int, hidden_layers: int) -> int:
+    """The most units per hidden layer (all equal) that fit flash and RAM; 0 if none."""
+    best = 0
+    for h in range(1, 4096):
+        if not network_footprint((n_in, *[h] * hidden_layers, n_out)).fits:
+            break
+        best = h
+    return best
+
+
+def check_network_fits(widths: Sequence[int]) -> NetworkFootprint:
+    """The footprint of ``widths`` if it fits the Kilobot, else ValueError in one line that
+    says what it needs and what fits."""
+    fp = network_footprint(widths)
+    if fp.fits:
+        return fp
+    n_hidden = len(fp.widths) - 2
+    shape = "x".join(map(str, fp.widths[1:-1])) or "linear"
+    width = max_hidden_width(fp.widths[0], fp.widths[-1], max(n_hidden, 1))
+    needs = []
+    if fp.flash_bytes > fp.flash_budget:
+        needs.append(f"~{fp.flash_bytes:,} B of flash ({fp.weight_bytes:,} B of int8 weights) "
+                     f"where {fp.flash_budget:,} B are free ({FLASH_FREE:,} B below the "
+                     f"bootloader minus kilolib's {KILOLIB_BLANK_TEXT:,} B)")
+    if fp.ram_bytes > RAM_BUDGET:
+        needs.append(f"~{fp.ram_bytes:,} B of data + bss where {RAM_BUDGET:,} B are allowed "
+                     "(2 KB SRAM less the stack)")
+    example = [h for h in (64, 48, 32, 16) if h <= width][:1]
+    hint = (f"at most {width} units per hidden layer with {max(n_hidden, 1)} hidden "
+            f"layer{'s' if max(n_hidden, 1) > 1 else ''}"
+            + (f", e.g. net_arch {[example[0]] * max(n_hidden, 1)}" if example else ""))
+    raise ValueError(f"the {shape} network ({fp.widths[0]} inputs, {fp.widths[-1]} outputs) "
+                     f"does not fit the Kilobot's ATmega328P: it needs {' and '.join(needs)}; "
+                     f"{hint} (train with a smaller ppo.net_arch)")
 
 
 class ToolchainMissing(RuntimeError):

@@ -166,8 +166,10 @@ def export_paper(out: str | Path, params: Any = None, env: Any = None,
 def export_ppo(out: str | Path, run: str | Path, env: Any = None,
                ticks_per_step: int | None = None) -> Project:
     """Export a trained SB3 PPO run (a run directory or model .zip); ``env``: default the
-    run's last curriculum stage."""
-    from kilo_env.firmware.qnet import QuantNet
+    run's last curriculum stage. ValueError, with nothing written, when the actor does not
+    fit the ATmega328P's flash or RAM (:func:`~kilo_env.firmware.build.check_network_fits`)."""
+    from kilo_env.firmware.build import check_network_fits
+    from kilo_env.firmware.qnet import QuantNet, actor_widths
     from kilo_env.training.policy import PPOPolicy, resolve_run_files
 
     _, _, config_path = resolve_run_files(run)
@@ -180,6 +182,8 @@ def export_ppo(out: str | Path, run: str | Path, env: Any = None,
         cfg = TrainConfig.load(config_path)
         env = paper_env(**cfg.stage_env_kwargs(len(cfg.curriculum) - 1))
     policy = PPOPolicy.for_env(run, env, sampling="none")
+    # refused before anything is written: a network the ATmega328P cannot hold
+    check_network_fits(actor_widths(policy))
     kw = {} if ticks_per_step is None else {"ticks_per_step": int(ticks_per_step)}
     contract = Contract.for_env(env, **kw)
     qnet = QuantNet.from_policy(policy, contract)

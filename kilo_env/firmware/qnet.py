@@ -30,7 +30,8 @@ import numpy as np
 
 from kilo_env.firmware.contract import Contract
 
-__all__ = ["HIDDEN_Q", "INPUT_Q", "QuantLayer", "QuantNet", "TANH_STEP", "tanh_table"]
+__all__ = ["HIDDEN_Q", "INPUT_Q", "QuantLayer", "QuantNet", "TANH_STEP", "actor_widths",
+           "tanh_table"]
 
 INPUT_Q = 1024
 """Input activations: normalised value x 1024 (int16)."""
@@ -71,6 +72,17 @@ def tanh_q(y: np.ndarray, table: np.ndarray) -> np.ndarray:
     t = t0 + (((t1 - t0) * (a & (TANH_STEP - 1)) + TANH_STEP // 2) >> TANH_SHIFT)
     t = np.where(inside, t, HIDDEN_Q)
     return np.where(y < 0, -t, t)
+
+
+def actor_widths(policy: Any) -> list[int]:
+    """Layer widths (inputs, hidden..., outputs) of a loaded PPOPolicy's actor, read from its
+    torch modules without quantising (what :meth:`QuantNet.from_policy` would build)."""
+    import torch
+
+    net = policy.model.policy
+    linears = [m for m in net.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    linears.append(net.action_net)
+    return [int(linears[0].in_features)] + [int(m.out_features) for m in linears]
 
 
 @dataclass(frozen=True)
