@@ -477,6 +477,8 @@ def check_arguments(args: argparse.Namespace) -> None:
 
         check_protocol_arguments(args)
         check_writable_dir(args.out, "--out")
+        if args.protocol_command == "train" and args.config is not None:
+            check_config_file(args.config)
     elif command == "export":
         check_writable_dir(args.out, "--out")
     elif command == "bench":

@@ -397,10 +397,6 @@ def check_protocol_arguments(args: argparse.Namespace) -> None:
         parse_seeds(args.seeds)
         if args.out.exists() and not args.out.is_dir():
             raise ValueError(f"--out {args.out} is a file, not a folder")
-        if args.config is not None:
-            from kilo_env.cli import check_config_file
-
-            check_config_file(args.config)
     else:
         if args.episodes < MIN_EPISODES:
             raise ValueError(f"--episodes must be >= {MIN_EPISODES} (the protocol's minimum "
@@ -432,7 +428,7 @@ def _protocol_train(args: argparse.Namespace) -> int:
         print(f"kilo-env protocol train: {stop or 'interrupted'}; run the same command "
               f"again to continue ({args.out})", file=sys.stderr)
         return 130
-    print(f"{len(models)} seed(s) trained in {time.perf_counter() - t0:.0f} s; models: "
+    print(f"{len(models)} seed(s) done in {time.perf_counter() - t0:.0f} s; models: "
           + ", ".join(str(m) for m in models))
     return 0
 
