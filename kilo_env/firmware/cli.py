@@ -32,7 +32,9 @@ def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
         "docs/FIRMWARE.md.")
     p.add_argument("--policy", required=True,
                    help="'paper' (the paper's controller) or 'ppo:DIR' (a trained SB3 PPO run "
-                   "directory or model .zip)")
+                   "directory or model .zip; refused before anything is written when its "
+                   "actor does not fit the ATmega328P: 22,864 B of own flash, 1,536 B of "
+                   "data + bss, see docs/FIRMWARE.md)")
     p.add_argument("--out", type=Path, required=True, help="project directory to write")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="a PaperParams field for --policy paper (repeatable), e.g. "
