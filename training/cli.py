@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from kilo_env.checks import int_at_least, positive_int
+from kilo_env.checks import int_at_least, positive_int, seed_arg
 from kilo_env.config import FIELD_CHOICES
 
 
@@ -376,8 +376,9 @@ def add_protocol_arguments(subparsers: Any) -> argparse.ArgumentParser:
                     help="swarm size (default: the suite's, 40)")
     ev.add_argument("--fields", default=None, metavar="NAME,...",
                     help="only these fields of the suite (each keeps its seeds)")
-    ev.add_argument("--seed", type=int, default=0,
-                    help="evaluation seed: the episodes' and the bootstrap's (default 0)")
+    ev.add_argument("--seed", type=seed_arg, default=0,
+                    help="evaluation seed, an integer >= 0: the episodes' and the "
+                    "bootstrap's (default 0)")
     ev.add_argument("--reps", type=positive_int, default=10_000, metavar="N",
                     help="bootstrap resamples, at least 100 (default 10000)")
     ev.add_argument("--workers", type=positive_int, default=None, metavar="N",
