@@ -435,7 +435,7 @@ def _protocol_train(args: argparse.Namespace) -> int:
 
 
 def _protocol_evaluate(args: argparse.Namespace) -> int:
-    from kilo_env.baselines.experiments.suites import parse_suite_names
+    from kilo_env.baselines.experiments.suites import parse_suite_names, suite
     from kilo_env.training.protocol import (
         evaluate_protocol,
         format_protocol_table,
@@ -459,6 +459,8 @@ def _protocol_evaluate(args: argparse.Namespace) -> int:
         policies.insert(0, ref)
     fields = None if args.fields is None else [f.strip() for f in args.fields.split(",")
                                                if f.strip()]
+    for name in names:  # every suite's --fields checked before any episode runs
+        suite(name).with_overrides(fields=fields)
     t0 = time.perf_counter()
     for name in names:
         result = evaluate_protocol(policies, name, seed=args.seed, episodes=args.episodes,

@@ -139,7 +139,9 @@ def test_protocol_evaluate_refuses_bad_input(seed_runs, tmp_path, capsys):
     for extra, message in ((["--episodes", "4"], "--episodes must be >= 5"),
                            (["--policy", "paper", "--policy", "paper"], "given once"),
                            (["--ppo", str(tmp_path)], "no PPO model"),
-                           (["--policy", "bogus"], "unknown policy 'bogus'")):
+                           (["--policy", "bogus"], "unknown policy 'bogus'"),
+                           (["--suite", "test", "--fields", "radial"],
+                            "suite 'test' has no field(s) ['radial']")):
         code, _, err = _cli(capsys, *base, *extra)
         assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "o").exists()
