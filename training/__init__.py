@@ -13,8 +13,10 @@ Modules (none imports stable-baselines3 or torch at package import):
   (observation transform, logged metrics, wall clock, the missing-extra message)
 - :mod:`~kilo_env.training.policy` -- ``PPOPolicy`` (``make_policy("ppo:PATH")``)
 - :mod:`~kilo_env.training.compare` -- all policies on the same episodes
+- :mod:`~kilo_env.training.protocol` -- the recipe on K seeds; mean, IQM and probability of
+  improvement with stratified-bootstrap intervals (``kilo-env protocol``)
 - :mod:`~kilo_env.training.supersuit_compat` -- the SuperSuit path and its repairs
-- :mod:`~kilo_env.training.cli` -- ``kilo-env train`` / ``kilo-env compare``
+- :mod:`~kilo_env.training.cli` -- ``kilo-env train`` / ``compare`` / ``protocol``
 - ``kilo_env.training.rllib_*`` -- the RLlib path (separate modules)
 
 See docs/TRAINING.md.
