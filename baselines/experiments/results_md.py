@@ -34,6 +34,9 @@ PAPER = {
 Summary = dict[str, Any]
 DATA = {"firmware": "figures/summary_full.json", "text": "figures/text/summary_full.json",
         "sensitivity": "figures/sensitivity.json", "radio": "figures/radio.json",
+        "suite_paper": "figures/scripted/suite_paper.json",
+        "suite_train": "figures/scripted/suite_train.json",
+        "suite_test": "figures/scripted/suite_test.json",
         "firmware_fig5_csv": "figures/fig5_radial_timeseries.csv",
         "text_fig5_csv": "figures/text/fig5_radial_timeseries.csv"}
 """Where the data live, relative to ``docs/``."""
@@ -180,6 +183,19 @@ def _radio(d: dict[str, Any]) -> str:
     return _table(rows)
 
 
+def _scripted(d: dict[str, Any]) -> str:
+    """The scripted controllers on the three suites: mean final spatial E_A and giant."""
+    suites = ("paper", "train", "test")
+    policies = list(d["suite_test"]["policies"])
+    rows = [("suite", "metric", *policies)]
+    for suite in suites:
+        pol = d[f"suite_{suite}"]["policies"]
+        for key, label in (("spatial_accuracy_error_norm", "E_A spatial"),
+                           ("giant_component", "giant")):
+            rows.append((suite, label, *(_f(pol[p]["mean"][key]) for p in policies)))
+    return _table(rows)
+
+
 def _table(rows: list[tuple[str, ...]]) -> str:
     head, *body = rows
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -200,6 +216,7 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "fig6": _variants(_fig6),
     "fig7": _variants(lambda s: _errors("fig7", s)),
     "sensitivity": _sensitivity,
+    "scripted": _scripted,
     "radio": _radio,
 }
 """One table per block name."""

@@ -11,6 +11,7 @@ import pytest
 import kilo_env
 from kilo_env.actions import Motion, Update
 from kilo_env.baselines import (
+    CBPT,
     POLICY_NAMES,
     DiffusionController,
     IndividualController,
@@ -141,7 +142,7 @@ def _permuted_state(obj, perm, n):
     for key, value in vars(obj).items():
         if isinstance(value, np.ndarray) and value.shape[:1] == (n,):
             setattr(obj, key, value[perm].copy())
-        elif hasattr(value, "turn_left"):
+        elif isinstance(value, CBPT):
             _permuted_state(value, perm, n)
 
 
