@@ -118,22 +118,37 @@ def run_sensitivity(runs: int = 5, seed: int = 0, workers: int = 2, disperse_s: 
     ``<column>_std`` for every :data:`COLUMNS` entry (at ``dt_s = 1``: steps = seconds)."""
     from kilo_env.baselines import episode_seed
 
+    _check_study(runs, workers, disperse_s, full_s)
+    jobs = [(c, episode_seed(seed, 8_000_000 + ci * 1_000 + k), disperse_s, full_s)
+            for ci, c in enumerate(conditions) for k in range(runs)]
+    results = _run_jobs(_episode, jobs, workers, progress)
+    return _study_rows(conditions, results, runs, COLUMNS, with_paper=True)
+
+
+def _check_study(runs: int, workers: int, disperse_s: int, full_s: int) -> None:
     for name, value, low in (("runs", runs, 1), ("workers", workers, 1),
                              ("disperse_s", disperse_s, 1), ("full_s", full_s, 1)):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
-    jobs = [(c, episode_seed(seed, 8_000_000 + ci * 1_000 + k), disperse_s, full_s)
-            for ci, c in enumerate(conditions) for k in range(runs)]
+
+
+def _run_jobs(fn, jobs: list, workers: int, progress: bool) -> list:
+    """``fn`` of every job, in order, on ``workers`` processes."""
     if workers > 1:
         with ProcessPoolExecutor(workers) as pool:
-            results = list(_progress(pool.map(_episode, jobs), len(jobs), progress))
-    else:
-        results = list(_progress(map(_episode, jobs), len(jobs), progress))
+            return list(_progress(pool.map(fn, jobs), len(jobs), progress))
+    return list(_progress(map(fn, jobs), len(jobs), progress))
+
+
+def _study_rows(conditions: Sequence[Condition], results: list, runs: int,
+                columns: Sequence[str], with_paper: bool) -> list[dict[str, Any]]:
+    """One row per condition: its labels and the mean and std over its runs per column."""
     rows = []
     for ci, c in enumerate(conditions):
         a = np.array(results[ci * runs:(ci + 1) * runs])
-        row: dict[str, Any] = {"name": c.name, "env": c.env, "paper": c.paper, "runs": runs}
-        for j, col in enumerate(COLUMNS):
+        row: dict[str, Any] = {"name": c.name, "env": c.env,
+                               **({"paper": c.paper} if with_paper else {}), "runs": runs}
+        for j, col in enumerate(columns):
             row[f"{col}_mean"] = float(a[:, j].mean())
             row[f"{col}_std"] = float(a[:, j].std(ddof=1)) if runs > 1 else 0.0
         rows.append(row)
@@ -289,26 +304,11 @@ def run_radio_study(runs: int = 3, seed: int = 0, workers: int = 2, disperse_s: 
     with ``episode_seed(seed, 9_000_000 + k)``: the models are compared on the same starts."""
     from kilo_env.baselines import episode_seed
 
-    for name, value, low in (("runs", runs, 1), ("workers", workers, 1),
-                             ("disperse_s", disperse_s, 1), ("full_s", full_s, 1)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
-            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}")
+    _check_study(runs, workers, disperse_s, full_s)
     jobs = [(c, episode_seed(seed, 9_000_000 + k), disperse_s, full_s)
             for c in conditions for k in range(runs)]
-    if workers > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            results = list(_progress(pool.map(_radio_episode, jobs), len(jobs), progress))
-    else:
-        results = list(_progress(map(_radio_episode, jobs), len(jobs), progress))
-    rows = []
-    for ci, c in enumerate(conditions):
-        a = np.array(results[ci * runs:(ci + 1) * runs])
-        row: dict[str, Any] = {"name": c.name, "env": c.env, "runs": runs}
-        for j, col in enumerate(RADIO_COLUMNS):
-            row[f"{col}_mean"] = float(a[:, j].mean())
-            row[f"{col}_std"] = float(a[:, j].std(ddof=1)) if runs > 1 else 0.0
-        rows.append(row)
-    return rows
+    results = _run_jobs(_radio_episode, jobs, workers, progress)
+    return _study_rows(conditions, results, runs, RADIO_COLUMNS, with_paper=False)
 
 
 def write_radio_study(rows: list[dict[str, Any]], out_dir: str | os.PathLike) -> list[Path]:
