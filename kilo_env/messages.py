@@ -121,6 +121,11 @@ RADIO_CODES = {name: code for code, name in enumerate(RADIO_MODELS)}
 CROWDED, CSMA, ALOHA = RADIO_CODES["crowded"], RADIO_CODES["csma"], RADIO_CODES["aloha"]
 
 
+_NEVER_S = 1e9
+"""A send period longer than this (~32 years; ``message_rate_hz`` may be as low as a float
+allows) is counted as this, so its tick count stays an int64."""
+
+
 class MessageParams(NamedTuple):
     """The scalars of the message model."""
 
@@ -151,7 +156,7 @@ def params(cfg) -> MessageParams:
         RADIO_CODES[cfg.radio], float(cfg.p_success), float(cfg.messages_per_step),
         float(cfg.radio_edge_start) * r_mm, r_mm, bool(cfg.robot_integers),
         1.0 - float(cfg.message_drop_prob), steps_of(float(cfg.dt_s), tick),
-        steps_of(1.0 / rate, tick), max(0.0, 1.0 - 2.0 * rate * KILOBOT_AIRTIME_S),
+        steps_of(min(1.0 / rate, _NEVER_S), tick), max(0.0, 1.0 - 2.0 * rate * KILOBOT_AIRTIME_S),
         max(0.0, 1.0 - 2.0 * rate * KILOBOT_CS_MISS_S), float(cfg.distance_scale))
 
 

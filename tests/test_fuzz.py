@@ -22,7 +22,7 @@ from hypothesis.extra import numpy as hnp  # noqa: E402
 
 import kilo_env  # noqa: E402
 from kilo_env import backend as kb  # noqa: E402
-from kilo_env.config import SWARM_BOUNDS, SwarmConfig  # noqa: E402
+from kilo_env.config import INT_FIELDS, SWARM_BOUNDS, SwarmConfig  # noqa: E402
 from kilo_env.core import SwarmSim  # noqa: E402
 from kilo_env.env_config import ENV_BOUNDS, REWARD_WEIGHT_MAX, EnvConfig  # noqa: E402
 from kilo_env.fields import (  # noqa: E402
@@ -37,7 +37,6 @@ from kilo_env.reward import REWARD_TERMS  # noqa: E402
 from tests.test_hardening_config import swarm_config as bounded_swarm_config  # noqa: E402
 
 BACKENDS = ["numpy", "numba"] if kb.HAVE_NUMBA else ["numpy"]
-INT_FIELDS = ("n_robots", "substeps", "n_signals")
 
 
 def fuzz(n: int):
@@ -121,7 +120,7 @@ def test_swarm_config_accepts_or_names_the_value(name, data):
 
 optional_in_bounds = st.fixed_dictionaries(
     {"n_robots": st.integers(1, 12), "substeps": st.integers(1, 4),
-     "n_signals": st.integers(1, 6)},
+     "n_signals": st.integers(1, 6), "max_senders": st.integers(1, 16)},
     optional={n: in_bounds(n) for n in SWARM_BOUNDS if n not in INT_FIELDS},
 )
 

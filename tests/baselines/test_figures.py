@@ -69,8 +69,10 @@ def test_smoke_run_writes_every_csv_and_png(smoke_dir):
 def test_csv_contents_match_the_experiments(smoke_dir):
     fig3 = _csv_rows(smoke_dir / "fig3_dispersion.csv")
     conditions = {(r["condition"], r["distance_rule"], r["n_robots"]) for r in fig3}
-    assert ("diffusion", "", "10") in conditions and ("dispersion", "last", "10") in conditions
-    assert {("dispersion", "nearest", "6"), ("dispersion", "nearest", "10")} <= conditions
+    # the firmware variant (last-message rule) for every size, the text variant (nearest) for
+    # the largest
+    assert ("diffusion", "", "10") in conditions and ("dispersion", "nearest", "10") in conditions
+    assert {("dispersion", "last", "6"), ("dispersion", "last", "10")} <= conditions
     summary4 = _csv_rows(smoke_dir / "fig4_consensus_summary.csv")
     assert len(summary4) == 2 * 3  # sizes (10, 20) x 3 ranges
     assert all(int(r["runs"]) == 4 for r in summary4)

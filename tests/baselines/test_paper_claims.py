@@ -48,11 +48,11 @@ def giant_after_dispersion(policy_name: str, seed: int) -> int:
 
 
 @cache
-def episode(policy_name: str, seed: int) -> dict:
+def episode(policy_name: str, seed: int, variant: str = "firmware") -> dict:
     """Start and final metrics of one full episode, plus the final per-robot gap between the
-    light at the robot and its estimate."""
+    light at the robot and its estimate (``variant``: the paper controller's)."""
     env = _env(EPISODE_STEPS)
-    policy = (PaperController.for_env(env) if policy_name == "paper"
+    policy = (PaperController.for_env(env, variant=variant) if policy_name == "paper"
               else IndividualController(t_sw=80, layout=env.layout))
     start = {}
 
@@ -94,17 +94,18 @@ def test_robots_stop_on_the_contour_of_their_estimate():
         assert (gap < 60).mean() >= 0.9, (seed, np.sort(gap)[-5:])
 
 
-def _coordinates():
+def _coordinates(variant: str = "text"):
     target = _env(1).sim.field.gt_coordinate()
-    starts = [episode("paper", s)["start"]["coordinate_mean_m"] for s in SEEDS]
-    finals = [episode("paper", s)["final"]["coordinate_mean_m"] for s in SEEDS]
+    starts = [episode("paper", s, variant)["start"]["coordinate_mean_m"] for s in SEEDS]
+    finals = [episode("paper", s, variant)["final"]["coordinate_mean_m"] for s in SEEDS]
     print(f"coordinate_mean_m start {np.round(starts, 3)} final {np.round(finals, 3)}, "
           f"mean contour {target:.3f}")
     return target, np.array(starts), np.array(finals)
 
 
 def test_robots_move_towards_the_mean_contour():
-    """Every swarm ends closer to the mean contour (in its mean radius) than it started from
+    """The text variant (the firmware's gathers smaller, docs/RESULTS.md): every swarm ends
+    closer to the mean contour (in its mean radius) than it started from
     the dense central patch, and on average over the seeds at least twice as close. (With
     the firmware's 8 s before a random CBPT turn one seed of three ends 0.131 m from it
     after starting 0.254 m away: 1.9 x closer.)"""
@@ -115,12 +116,25 @@ def test_robots_move_towards_the_mean_contour():
 
 
 def test_robots_contract_around_25_cm_like_the_paper():
-    """Fig. 5a: the real swarm's radial distribution contracts around ~25 cm (160 px), inside
-    the ground-truth contour (0.344 m), because the collective estimate is biased high (see
-    the module docstring). Mean over the seeds within 6 cm of 0.25 m."""
-    _, _, finals = _coordinates()
+    """Fig. 5a, the text variant: the real swarm's radial distribution contracts around
+    ~25 cm (160 px), inside the ground-truth contour (0.344 m), because the collective
+    estimate is biased high (see the module docstring). Mean over the seeds within 6 cm of
+    0.25 m."""
+    _, _, finals = _coordinates("text")
     print(f"final mean radius per seed: {finals}")
     assert abs(finals.mean() - 0.25) < 0.06
+
+
+def test_the_firmware_variant_gathers_on_a_smaller_contour():
+    """What docs/RESULTS.md says of Fig. 5: the firmware's swarm rests denser, its estimate
+    ends brighter and it gathers inside the text variant's contour."""
+    _, _, text = _coordinates("text")
+    _, _, firmware = _coordinates("firmware")
+    z = {v: np.mean([episode("paper", s, v)["final"]["z_col"] for s in SEEDS])
+         for v in ("firmware", "text")}
+    print(f"final mean radius: firmware {firmware}, text {text}; z_col {z}")
+    assert firmware.mean() < text.mean() - 0.03
+    assert z["firmware"] > z["text"]
 
 
 def test_collective_beats_the_individualistic_control():
