@@ -423,13 +423,13 @@ class SwarmSim:
                     messages.deliver_kernel(*args)
                 else:
                     messages.deliver_parallel(*args, threads)
-                inbox.merge_kernel(*_message_ends(links), u, got, est, *self.inbox)
+                inbox.merge_kernel(links.i, links.j, u, got, est, *self.inbox)
                 return
             tables = messages.empty_tables(len(idx), self.n_robots, k)
             messages.deliver_kernel(links.i, links.j, links.dist, u, g, prm, est,
                                     self.signal[idx], tables, radio, got)
             box = inbox.Inbox(*(part[idx] for part in self.inbox))
-            inbox.merge_kernel(*_message_ends(links), u, got, est, *box)
+            inbox.merge_kernel(links.i, links.j, u, got, est, *box)
         else:
             tables = messages.deliver_numpy(links, u, g, prm, est, self.signal[idx], k, radio,
                                             got_out=got)

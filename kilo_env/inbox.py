@@ -93,18 +93,24 @@ def clear_numpy(box: Inbox, used: np.ndarray) -> None:
 
 
 @njit(cache=True)
-def merge_kernel(recv, send, u, got, est, count, total, sender, value):
-    """:func:`merge_numpy` in place over the messages ``e`` with ``got[e]``; ``recv``,
-    ``send`` flat indices, ``est`` ``(M, N)``."""
+def merge_kernel(li, lj, u, got, est, count, total, sender, value):
+    """:func:`merge_numpy` in place over the messages ``e`` with ``got[e]`` of the links
+    ``(li, lj)`` (flat indices, ``est`` ``(M, N)``): message ``e < L`` is ``lj[e] -> li[e]``,
+    message ``L + e`` is ``li[e] -> lj[e]`` (``kilo_env.messages``' order)."""
     m, n, c = sender.shape
+    n_links = li.shape[0]
     old_n = count.copy()
     keys = np.empty((m, n, c))
-    for e in range(recv.shape[0]):
+    for e in range(2 * n_links):
         if not got[e]:
             continue
-        b = recv[e] // n
-        rk = recv[e] - b * n
-        sk = send[e] - b * n
+        if e < n_links:
+            r, s = li[e], lj[e]
+        else:
+            r, s = lj[e - n_links], li[e - n_links]
+        b = r // n
+        rk = r - b * n
+        sk = s - b * n
         v = est[b, sk]
         f0 = old_n[b, rk]
         listed = False

@@ -18,7 +18,10 @@ def _merge_both(box, recv, send, u, est):
     """The merge by the numpy reference and by the kernel (on copies)."""
     ref = inbox.merge_numpy(box, recv, send, u, est)
     k = inbox.Inbox(*(a.copy() for a in box))
-    inbox.merge_kernel(recv, send, u, np.ones(len(recv), bool), est, *k)
+    # the kernel reads messages as links: message e < L is lj[e] -> li[e]; none after
+    li, lj = np.asarray(recv, np.int64), np.asarray(send, np.int64)
+    got = np.concatenate([np.ones(len(li), bool), np.zeros(len(li), bool)])
+    inbox.merge_kernel(li, lj, np.concatenate([u, u]), got, est, *k)
     return ref, k
 
 
