@@ -27,6 +27,18 @@ def _stop(sim):
     return np.zeros((sim.n_swarms, sim.n_robots, 3), dtype=np.int64)
 
 
+def _patch_hearing(**cfg) -> float:
+    """Messages heard over twice the links in 2 start patches of 40 standing robots, 30 s."""
+    sim = SwarmSim(SwarmConfig(n_robots=40, **cfg), n_swarms=2)
+    sim.reset(seed=5)
+    heard = links = 0
+    for _ in range(30):
+        sim.step(_stop(sim))
+        heard += sim.heard_count.sum()
+        links += 2 * sim.links.n
+    return heard / links
+
+
 def _hear_rates(sim, steps=300):
     """Per receiver: messages heard / links, and each receiver's mean sender degree."""
     heard = np.zeros(sim.n_swarms * sim.n_robots)
@@ -219,16 +231,8 @@ def test_crowded_dense_patch_delays_but_hears_more_than_aloha():
     """The start patch: the ARGoS channel carries about one send per tick per neighbourhood,
     so sends queue (a delay) and a robot hears more of its neighbours than the per-broadcast
     bound (aloha) but fewer than without contention."""
-    rates = {}
-    for radio in ("crowded", "aloha", "independent"):
-        sim = SwarmSim(SwarmConfig(n_robots=40, radio=radio, p_success=1.0), n_swarms=2)
-        sim.reset(seed=5)
-        heard = links = 0
-        for _ in range(30):
-            sim.step(_stop(sim))
-            heard += sim.heard_count.sum()
-            links += 2 * sim.links.n
-        rates[radio] = heard / links
+    rates = {r: _patch_hearing(radio=r, p_success=1.0) for r in ("crowded", "aloha",
+                                                                  "independent")}
     assert rates["independent"] == 1.0
     assert rates["aloha"] < 0.2 < rates["crowded"] < 0.9
 
@@ -279,16 +283,7 @@ def test_csma_hidden_terminal_loses_what_overlaps(backend):
 
 
 def test_csma_in_the_start_patch_hears_a_little_less_than_independent():
-    rates = {}
-    for radio in ("csma", "independent"):
-        sim = SwarmSim(SwarmConfig(n_robots=40, radio=radio), n_swarms=2)
-        sim.reset(seed=5)
-        heard = links = 0
-        for _ in range(30):
-            sim.step(_stop(sim))
-            heard += sim.heard_count.sum()
-            links += 2 * sim.links.n
-        rates[radio] = heard / links
+    rates = {r: _patch_hearing(radio=r) for r in ("csma", "independent")}
     p_heard = SwarmConfig().p_heard
     assert rates["independent"] == pytest.approx(p_heard, abs=0.02)
     assert 0.75 < rates["csma"] < rates["independent"] - 0.01

@@ -163,16 +163,23 @@ def _progress(it, total: int, enabled: bool):
     return tqdm(it, total=total, desc="sensitivity", unit="episode pair")
 
 
+def _write_study_csv(path: Path, rows: list[dict[str, Any]], columns: Sequence[str],
+                     quote_names: bool) -> None:
+    """One line per row: its name, runs, then the mean and std of every column."""
+    cols = ["name", "runs"] + [f"{c}_{s}" for c in columns for s in ("mean", "std")]
+    with atomic_write(path) as f:
+        f.write(",".join(cols) + "\n")
+        for r in rows:
+            name = f'"{r["name"]}"' if quote_names else r["name"]
+            f.write(",".join([name, str(r["runs"])] + [f"{r[c]:.6g}" for c in cols[2:]])
+                    + "\n")
+
+
 def write_sensitivity(rows: list[dict[str, Any]], out_dir: str | os.PathLike) -> list[Path]:
     """``sensitivity.csv``, ``sensitivity.json`` and ``sensitivity.png`` in ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cols = ["name", "runs"] + [f"{c}_{s}" for c in COLUMNS for s in ("mean", "std")]
-    with atomic_write(out / "sensitivity.csv") as f:
-        f.write(",".join(cols) + "\n")
-        for r in rows:
-            f.write(",".join([f'"{r["name"]}"', str(r["runs"])]
-                             + [f"{r[c]:.6g}" for c in cols[2:]]) + "\n")
+    _write_study_csv(out / "sensitivity.csv", rows, COLUMNS, quote_names=True)
     with atomic_write(out / "sensitivity.json") as f:
         json.dump({"rows": rows, "paper": {"fig3c_giant": PAPER_GIANT_FIG3C,
                                            "fig5_radius_m": PAPER_RADIUS_FIG5_M}}, f, indent=1)
@@ -315,12 +322,7 @@ def write_radio_study(rows: list[dict[str, Any]], out_dir: str | os.PathLike) ->
     """``radio.csv`` and ``radio.json`` in ``out_dir``."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    cols = ["name", "runs"] + [f"{c}_{s}" for c in RADIO_COLUMNS for s in ("mean", "std")]
-    with atomic_write(out / "radio.csv") as f:
-        f.write(",".join(cols) + "\n")
-        for r in rows:
-            f.write(",".join([r["name"], str(r["runs"])] + [f"{r[c]:.6g}" for c in cols[2:]])
-                    + "\n")
+    _write_study_csv(out / "radio.csv", rows, RADIO_COLUMNS, quote_names=False)
     with atomic_write(out / "radio.json") as f:
         json.dump({"rows": rows}, f, indent=1)
     return [out / "radio.csv", out / "radio.json"]
