@@ -225,7 +225,8 @@ def run_rllib_train(args: argparse.Namespace) -> int:
 # ---------------------------------------------------------------------------------- compare
 def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.description = (
-        "Run the paper's controller, the individualistic control (t_sw), diffusion, random "
+        "Run the paper's controller (both variants: paper = the firmware, paper(text) = the "
+        "paper's text), the individualistic control (t_sw), diffusion, random "
         "and any given PPO models on the same seeded episodes; write DIR/compare.md (table), "
         "DIR/compare.json, DIR/error_curves.png and each policy's harness files. With "
         "--suite NAME: the same policies on a named suite of fixed fields and episode seeds "

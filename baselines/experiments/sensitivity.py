@@ -27,7 +27,7 @@ every model (``python -m kilo_env.baselines.experiments.sensitivity --radio``).
 
 ``run_sensitivity`` returns one row per condition (means and standard deviations over the
 runs); :func:`write_sensitivity` writes ``sensitivity.csv``, ``sensitivity.json`` and a
-two-panel ``sensitivity.png`` atomically. ``kilo-env figures --figures sensitivity`` runs it.
+two-panel ``sensitivity.png`` atomically. ``kilo-env figures --sensitivity`` runs it.
 Episode ``k`` of condition ``c`` is seeded with
 ``episode_seed(seed, 8_000_000 + c * 1_000 + k)``: rows depend only on their own label.
 """
