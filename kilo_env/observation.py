@@ -10,8 +10,13 @@ The slots are declared once, in :data:`OWN_SLOTS` (the robot's own state) and
 No slot holds a position, a heading or the field: a robot does not know them.
 
 To add a slot, add a :class:`Slot` (name, size, bounds, doc, value function) to one of the two
-tuples; both backends fill it with its function (the compiled kernel fills only the built-in
-slots of ``_KERNEL_OWN`` / ``_KERNEL_NEIGHBOUR``, at the offsets the registry gives).
+tuples; both backends fill it with its function. The slots marked ``built_in`` (all of today's)
+are the ones the compiled kernel, the exported firmware (``firmware/c/ke_obs.c``) and its
+Python twin (``firmware/robot.py``) implement: :data:`BUILT_IN_OWN` and
+:data:`BUILT_IN_NEIGHBOUR` derive from the flags, the firmware's contract and C header take
+their offsets from them, and ``tests/firmware/test_contract.py`` checks that the C and the
+twin write exactly these slots. A new slot is ``built_in=False`` until those implement it
+(the firmware export refuses a layout with a slot it does not build).
 """
 
 from __future__ import annotations
@@ -62,6 +67,8 @@ class Slot:
     doc: str
     value: Callable[[ObsInputs], np.ndarray]
     one_hot: bool = False
+    built_in: bool = True
+    """Implemented by the compiled kernel and the firmware (see the module docstring)."""
 
 
 OWN_SLOTS: tuple[Slot, ...] = (
@@ -94,10 +101,17 @@ NEIGHBOUR_SLOTS: tuple[Slot, ...] = (
 """The slots of one neighbour block; K blocks follow the own slots, nearest neighbour first,
 unfilled blocks all zero."""
 
-_KERNEL_OWN = ("light", "light_change", "estimate", "clock", "heard", "last_motion",
-               "last_update", "last_signal")
-_KERNEL_NEIGHBOUR = ("present", "distance", "estimate", "signal")
-"""The slots the compiled kernel fills (at the registry's offsets)."""
+BUILT_IN_OWN = tuple(s.name for s in OWN_SLOTS if s.built_in)
+"""The own slots the compiled kernel and the firmware fill, in the registry's order."""
+BUILT_IN_NEIGHBOUR = tuple(s.name for s in NEIGHBOUR_SLOTS if s.built_in)
+"""The neighbour-block slots the compiled kernel and the firmware fill."""
+_KERNEL_ARGS = (("light", "light_change", "estimate", "clock", "heard", "last_motion",
+                 "last_update", "last_signal"), ("present", "distance", "estimate", "signal"))
+"""The order in which :func:`_observe_swarms` reads its offsets (its signature, not a slot
+list: checked against the registry's built-in slots right here)."""
+if (set(_KERNEL_ARGS[0]), set(_KERNEL_ARGS[1])) != (set(BUILT_IN_OWN), set(BUILT_IN_NEIGHBOUR)):
+    raise ValueError(f"the observation kernel fills {_KERNEL_ARGS}; the registry's built-in "
+                     f"slots are {BUILT_IN_OWN} + {BUILT_IN_NEIGHBOUR}")
 
 for _slots in (OWN_SLOTS, NEIGHBOUR_SLOTS):
     if len({s.name for s in _slots}) != len(_slots):
@@ -177,7 +191,7 @@ class ObservationLayout:
     def kernel_offsets(self) -> np.ndarray:
         """The offsets the numba kernel writes at (its slots, then the two block sizes)."""
         own, nbo = self.own_offsets, self.neighbour_offsets
-        return np.array([own[s] for s in _KERNEL_OWN] + [nbo[s] for s in _KERNEL_NEIGHBOUR]
+        return np.array([own[s] for s in _KERNEL_ARGS[0]] + [nbo[s] for s in _KERNEL_ARGS[1]]
                         + [self.own_size, self.neighbour_size], dtype=np.int64)
 
     def names(self) -> list[str]:
@@ -233,7 +247,7 @@ def build_observations(sim: SwarmSim, layout: ObservationLayout, horizon_s: floa
             observation_kernel(*args)
         else:
             observation_kernel_parallel(*args, threads)
-        _fill(out, layout, inputs, skip_own=_KERNEL_OWN, skip_neighbour=_KERNEL_NEIGHBOUR)
+        _fill(out, layout, inputs, skip_own=BUILT_IN_OWN, skip_neighbour=BUILT_IN_NEIGHBOUR)
         return out
     out = np.zeros((b, n, layout.size), dtype=np.float32)
     _fill(out, layout, inputs)

@@ -133,15 +133,17 @@ def load_model(path: Path, env: Any = None) -> PPO:
 
 
 def write_checkpoint(run_dir: Path, model: PPO, normalize: VecNormalize | None, stage: int,
-                     wall_time_s: float) -> CheckpointState:
-    """A numbered checkpoint, then ``latest.json`` pointing at it; old ones are pruned."""
+                     wall_time_s: float, keep: int | None = KEEP_CHECKPOINTS) -> CheckpointState:
+    """A numbered checkpoint, then ``latest.json`` pointing at it; all but the ``keep``
+    newest are pruned (None: none is)."""
     ckpt = run_dir / CHECKPOINT_DIR
     steps = int(model.num_timesteps)
     state = CheckpointState(steps, stage, f"model_{steps:010d}.zip",
                             f"vecnormalize_{steps:010d}.pkl", float(wall_time_s))
     save_model(model, normalize, ckpt / state.model, ckpt / state.vecnormalize)
     write_json(ckpt / LATEST_FILE, asdict(state))
-    _prune(ckpt, keep={state.model, state.vecnormalize})
+    if keep is not None:
+        _prune(ckpt, {state.model, state.vecnormalize}, keep)
     return state
 
 
@@ -281,10 +283,10 @@ def run_lock(run_dir: Path) -> Iterator[None]:
         fh.close()  # closing releases the lock
 
 
-def _prune(ckpt: Path, keep: set[str]) -> None:
+def _prune(ckpt: Path, keep: set[str], n: int) -> None:
     for pattern in ("model_*.zip", "vecnormalize_*.pkl"):
         files = sorted(ckpt.glob(pattern))
-        for old in files[:-KEEP_CHECKPOINTS]:
+        for old in files[:-n]:
             if old.name not in keep:
                 old.unlink(missing_ok=True)
 

@@ -185,7 +185,8 @@ class PPOSettings:
         self.net_arch = [_int(f"{name}.net_arch[{i}]", n, 1) for i, n in enumerate(arch)]
 
 
-WARM_START_KEYS = ("teacher", "rounds", "epochs", "learning_rate", "n_robots", "max_cycles")
+WARM_START_KEYS = ("teacher", "rounds", "epochs", "learning_rate", "n_robots", "max_cycles",
+                   "dagger_rounds", "dagger_epochs")
 
 
 @dataclass
@@ -224,9 +225,18 @@ class TrainConfig:
     optional): ``teacher`` (a scripted policy name, default ``"paper"``), ``rounds``
     (teacher episodes per swarm, default 2), ``epochs`` (default 6), ``learning_rate``
     (default 1e-3), ``n_robots`` and ``max_cycles`` of the teacher's episodes (default: the
-    last stage's robots and 1000 steps)."""
+    last stage's robots and 1000 steps), ``dagger_rounds`` (DAgger rounds after the cloning,
+    each ``rounds`` episodes of the student labelled by the teacher; default 0) and
+    ``dagger_epochs`` (passes over all the data after each, default 3)."""
     deploy_sampling: str = "none"
     """How ``ppo:DIR`` policies act after training, see :data:`SAMPLING_MODES`."""
+    select_episodes: int = 0
+    """Checkpoint selection (:mod:`kilo_env.training.select`): > 0 keeps every checkpoint
+    and makes the final model the one with the lowest mean spatial E_A on the ``train``
+    suite, ``select_episodes`` episodes per field; 0: the final model is the last one."""
+    select_max_cycles: int | None = None
+    """Length of the selection episodes; None: the suite's (1000 steps). Shorter ones are for
+    tests and quick runs."""
     ppo: PPOSettings = field(default_factory=PPOSettings)
 
     def __post_init__(self) -> None:
@@ -251,6 +261,9 @@ class TrainConfig:
         for name in ("n_slots", "total_steps", "checkpoint_every", "torch_threads"):
             setattr(self, name, _int(name, getattr(self, name), 1))
         self.seed = _int("seed", self.seed, 0, SEED_MAX)
+        self.select_episodes = _int("select_episodes", self.select_episodes, 0)
+        if self.select_max_cycles is not None:
+            self.select_max_cycles = _int("select_max_cycles", self.select_max_cycles, 1)
         self.deploy_sampling = _choice("deploy_sampling", self.deploy_sampling,
                                        SAMPLING_MODES)
         self.clock = _choice("clock", self.clock, CLOCK_MODES)
@@ -292,7 +305,8 @@ class TrainConfig:
         if not self.warm_start:
             return None
         defaults = {"teacher": "paper", "rounds": 2, "epochs": 6, "learning_rate": 1e-3,
-                    "n_robots": self.curriculum[-1].n_robots, "max_cycles": 1000}
+                    "n_robots": self.curriculum[-1].n_robots, "max_cycles": 1000,
+                    "dagger_rounds": 0, "dagger_epochs": 3}
         unknown = sorted(set(self.warm_start) - set(defaults))
         if unknown:
             raise ValueError(f"warm_start: unknown key(s) {unknown}; allowed: {sorted(defaults)}")
@@ -303,6 +317,8 @@ class TrainConfig:
                              f"{teachers}, got {out['teacher']!r}")
         for key in ("rounds", "epochs", "n_robots", "max_cycles"):
             out[key] = _int(f"warm_start.{key}", out[key], 1)
+        out["dagger_rounds"] = _int("warm_start.dagger_rounds", out["dagger_rounds"], 0)
+        out["dagger_epochs"] = _int("warm_start.dagger_epochs", out["dagger_epochs"], 1)
         out["learning_rate"] = _float("warm_start.learning_rate", out["learning_rate"], 0.0,
                                       low_open=True)
         if self.n_slots % out["n_robots"]:

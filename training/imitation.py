@@ -14,7 +14,13 @@ Steps (all on the training env of a stage, so the statistics are the ones PPO se
    teacher's actions and the rewards as the training wrapper scales them;
 2. set VecNormalize's observation and return statistics from those rollouts;
 3. fit the actor by maximum likelihood of the teacher's actions and the critic to the
-   teacher's discounted normalised returns (minibatch Adam, ``epochs`` passes).
+   teacher's discounted normalised returns (minibatch Adam, ``epochs`` passes);
+4. ``dagger_rounds`` times (DAgger, Ross et al. 2011): the student plays ``rounds`` more
+   episodes in the same env (acting as it will be deployed, ``sampling``) while the teacher,
+   fed the same observations, labels every robot-step; the labels join the data and the
+   actor is fit again on all of it (``dagger_epochs`` passes). Cloning alone only sees the
+   teacher's states, and a student drifts off them; this teaches it what the teacher would
+   do where the student actually goes. The critic keeps its fit to the teacher's returns.
 
 Shapes: ``obs (T, S, D)`` float32, ``actions (T, S, 3)`` int64, ``rewards (T, S)`` for ``T``
 control steps of ``S`` env slots.
@@ -28,7 +34,11 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["ImitationResult", "Rollouts", "clone", "collect", "warm_start"]
+__all__ = ["DAGGER_STREAM", "ImitationResult", "Rollouts", "clone", "collect", "student_actor",
+           "warm_start"]
+
+DAGGER_STREAM = 0xDA66E
+"""Seed stream of the DAgger rounds' episodes and the student's sampling."""
 
 
 @dataclass
@@ -77,11 +87,14 @@ def _check_stop(should_stop: Callable[[], bool] | None) -> None:
 
 
 def collect(env: Any, teacher: str = "paper", rounds: int = 1, seed: int = 0,
-            should_stop: Callable[[], bool] | None = None) -> Rollouts:
+            should_stop: Callable[[], bool] | None = None,
+            student: Callable[[np.ndarray], np.ndarray] | None = None) -> Rollouts:
     """Play ``rounds`` whole episodes of every swarm of ``env`` (a training env from
-    :func:`kilo_env.training.envs.make_stage_env`) with the scripted ``teacher`` acting for
-    every robot from its raw observation. ``should_stop``: polled every step; KeyboardInterrupt
-    once it returns True (a Ctrl-C of the training run)."""
+    :func:`kilo_env.training.envs.make_stage_env`) with the scripted ``teacher`` labelling
+    every robot-step from its raw observation. ``student`` (DAgger): a function of the
+    policy's view ``(S, D)`` that returns the actions ``(S, 3)`` that drive the env instead
+    of the teacher's (the recorded actions stay the teacher's). ``should_stop``: polled every
+    step; KeyboardInterrupt once it returns True (a Ctrl-C of the training run)."""
     from kilo_env.training.envs import PolicyView
 
     view = env.venv.venv if not isinstance(env.venv, PolicyView) else env.venv
@@ -105,6 +118,8 @@ def collect(env: Any, teacher: str = "paper", rounds: int = 1, seed: int = 0,
             actions = policy.act(raw)
             obs_all[t] = view._view(raw)
             act_all[t] = actions
+            if student is not None:
+                actions = student(obs_all[t])
             raw, rewards, dones, _ = base.step(actions)
             rew_all[t] = view.scale_rewards(rewards)
             done_all[t] = dones
@@ -125,20 +140,25 @@ def _discounted(rewards: np.ndarray, dones: np.ndarray, gamma: float) -> np.ndar
 
 def clone(model: Any, env: Any, data: Rollouts, epochs: int = 4, batch_size: int = 8192,
           learning_rate: float = 1e-3, seed: int = 0, progress: bool = False,
-          should_stop: Callable[[], bool] | None = None) -> ImitationResult:
+          should_stop: Callable[[], bool] | None = None,
+          fit_statistics: bool = True, fit_critic: bool = True) -> ImitationResult:
     """Fit ``model``'s actor to ``data``'s actions and its critic to the returns; set
-    ``env``'s (VecNormalize) statistics from ``data`` first. ``should_stop``: polled every
-    minibatch (see :func:`collect`)."""
+    ``env``'s (VecNormalize) statistics from ``data`` first. ``fit_statistics`` /
+    ``fit_critic`` False (a DAgger re-fit): keep the statistics and the critic as they are
+    (only the actor's loss is minimised). ``should_stop``: polled every minibatch (see
+    :func:`collect`)."""
     import torch
 
     obs = data.obs.reshape(-1, data.obs.shape[-1])
     actions = data.actions.reshape(-1, 3)
     if env.norm_obs:
-        env.obs_rms.update(obs)
+        if fit_statistics:
+            env.obs_rms.update(obs)
         obs = env.normalize_obs(obs)
     returns = _discounted(data.rewards, data.dones, model.gamma)
     if env.norm_reward:
-        env.ret_rms.update(returns.reshape(-1))
+        if fit_statistics:
+            env.ret_rms.update(returns.reshape(-1))
         returns = returns / np.sqrt(env.ret_rms.var + env.epsilon)
     returns = returns.reshape(-1).astype(np.float32)
     policy = model.policy
@@ -160,7 +180,7 @@ def clone(model: Any, env: Any, data: Rollouts, epochs: int = 4, batch_size: int
             values, log_prob, _ = policy.evaluate_actions(obs_t[idx], act_t[idx])
             p_loss = -log_prob.mean()
             v_loss = torch.nn.functional.mse_loss(values.flatten(), ret_t[idx])
-            loss = p_loss + model.vf_coef * v_loss
+            loss = p_loss + model.vf_coef * v_loss if fit_critic else p_loss
             optim.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(policy.parameters(), model.max_grad_norm)
@@ -198,11 +218,59 @@ def _bar(total: int, enabled: bool):
     return tqdm(total=total, desc="imitation", unit="batch", leave=False)
 
 
+def student_actor(model: Any, env: Any, sampling: str = "motion",
+                  seed: int = 0) -> Callable[[np.ndarray], np.ndarray]:
+    """``model``'s actions from the policy's view ``(S, D)`` (normalised with ``env``'s
+    statistics) as a deployed policy acts (``sampling``: ``"none"``, ``"motion"`` or
+    ``"all"``, see :class:`kilo_env.training.policy.PPOPolicy`), sampled from a torch
+    generator seeded with ``seed``."""
+    import torch
+
+    generator = torch.Generator()
+    generator.manual_seed(int(seed))
+    policy = model.policy
+
+    def act(view: np.ndarray) -> np.ndarray:
+        obs = env.normalize_obs(view) if env.norm_obs else view
+        with torch.no_grad():
+            dist = policy.get_distribution(torch.as_tensor(obs, dtype=torch.float32))
+            parts = []
+            for k, d in enumerate(dist.distribution):
+                if sampling == "all" or (sampling == "motion" and k == 0):
+                    parts.append(torch.multinomial(d.probs, 1, generator=generator)[:, 0])
+                else:
+                    parts.append(d.probs.argmax(dim=-1))
+        return torch.stack(parts, dim=-1).numpy().astype(np.int64)
+
+    return act
+
+
+def _concat(a: Rollouts, b: Rollouts) -> Rollouts:
+    return Rollouts(*(np.concatenate([x, y]) for x, y in
+                      ((a.obs, b.obs), (a.actions, b.actions), (a.rewards, b.rewards),
+                       (a.dones, b.dones))))
+
+
 def warm_start(model: Any, env: Any, teacher: str = "paper", rounds: int = 2, epochs: int = 6,
                learning_rate: float = 1e-3, seed: int = 0, progress: bool = False,
-               should_stop: Callable[[], bool] | None = None) -> ImitationResult:
-    """:func:`collect` then :func:`clone`: the whole warm start of a fresh run."""
+               should_stop: Callable[[], bool] | None = None, dagger_rounds: int = 0,
+               dagger_epochs: int = 3, sampling: str = "motion") -> ImitationResult:
+    """:func:`collect` then :func:`clone`, then ``dagger_rounds`` rounds of DAgger (the
+    module docstring, step 4): the whole warm start of a fresh run. The result's lists hold
+    one entry per epoch of every fit, in order."""
     data = collect(env, teacher, rounds, seed, should_stop=should_stop)
-    return clone(model, env, data, epochs=epochs, batch_size=model.batch_size,
-                 learning_rate=learning_rate, seed=seed, progress=progress,
-                 should_stop=should_stop)
+    result = clone(model, env, data, epochs=epochs, batch_size=model.batch_size,
+                   learning_rate=learning_rate, seed=seed, progress=progress,
+                   should_stop=should_stop)
+    for k in range(1, dagger_rounds + 1):
+        stream = int(np.random.SeedSequence([seed, DAGGER_STREAM, k]).generate_state(1)[0])
+        actor = student_actor(model, env, sampling, stream)
+        more = collect(env, teacher, rounds, stream, should_stop=should_stop, student=actor)
+        data = _concat(data, more)
+        again = clone(model, env, data, epochs=dagger_epochs, batch_size=model.batch_size,
+                      learning_rate=learning_rate, seed=stream, progress=progress,
+                      should_stop=should_stop, fit_statistics=False, fit_critic=False)
+        result = ImitationResult(again.samples, result.accuracy + again.accuracy,
+                                 result.policy_loss + again.policy_loss,
+                                 result.value_loss + again.value_loss)
+    return result

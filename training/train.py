@@ -53,6 +53,7 @@ from kilo_env.training.callbacks import (
 from kilo_env.training.checkpoint import (
     CHECKPOINT_DIR,
     CONFIG_FILE,
+    KEEP_CHECKPOINTS,
     MODEL_FILE,
     NORMALIZE_FILE,
     SUMMARY_FILE,
@@ -110,10 +111,15 @@ IMITATION_FILE = "imitation.json"
 """What the warm start did (settings, samples, action accuracy and losses per epoch)."""
 
 
+def _keep(config: TrainConfig) -> int | None:
+    """Checkpoints to keep: all of them when the run selects one at the end."""
+    return None if config.select_episodes else KEEP_CHECKPOINTS
+
+
 def _saver(run_dir: Path, model: PPO, env: VecNormalize, stage: int,
-           clock: WallClock) -> Callable[[], None]:
+           clock: WallClock, keep: int | None) -> Callable[[], None]:
     def save() -> None:
-        write_checkpoint(run_dir, model, env, stage, clock.elapsed())
+        write_checkpoint(run_dir, model, env, stage, clock.elapsed(), keep)
 
     return save
 
@@ -288,6 +294,9 @@ def _run(config: TrainConfig, run_dir: Path, state: CheckpointState | None, prog
                         model = _new_or_resumed(config, env, state, run_dir)
                         if state is None and config.warm_start_settings() is not None:
                             _warm_start(config, model, env, run_dir, progress, stop)
+                            if config.select_episodes:  # the imitation is a candidate too
+                                write_checkpoint(run_dir, model, env, stage,
+                                                 clock.elapsed(), None)
                     else:
                         model.set_env(env)
                     if stop.requested:
@@ -300,7 +309,8 @@ def _run(config: TrainConfig, run_dir: Path, state: CheckpointState | None, prog
                         metrics,
                         ProgressBarCallback(config.total_steps, metrics, progress),
                         CheckpointCallback(config.checkpoint_every,
-                                           _saver(run_dir, model, env, stage, clock)),
+                                           _saver(run_dir, model, env, stage, clock,
+                                                  _keep(config))),
                         *callbacks,
                         stop,
                     ])
@@ -322,28 +332,45 @@ def _run(config: TrainConfig, run_dir: Path, state: CheckpointState | None, prog
                             "keeps the config)") from err
                     if stop.requested:
                         raise KeyboardInterrupt
-                    write_checkpoint(run_dir, model, env, stage, clock.elapsed())
+                    write_checkpoint(run_dir, model, env, stage, clock.elapsed(),
+                                     _keep(config))
             except KeyboardInterrupt:
                 if model is None or not stepped:
                     raise TrainingInterrupted(None) from None
-                state = write_checkpoint(run_dir, model, env, stage, clock.elapsed())
+                state = write_checkpoint(run_dir, model, env, stage, clock.elapsed(),
+                                         _keep(config))
                 raise TrainingInterrupted(state) from None
         if model is None:  # pragma: no cover - train() returns before when nothing is left
             raise NothingToDo(f"nothing to train in {run_dir}")
         # the final files, each atomic; train.json last: it marks the final model complete
         save_model(model, env, run_dir / MODEL_FILE, run_dir / NORMALIZE_FILE)
-        write_json(run_dir / SUMMARY_FILE, {
+        summary = {
             "num_timesteps": int(model.num_timesteps),
             "wall_time_s": clock.elapsed(),
             "stage_bounds": bounds,
             "torch_threads": config.torch_threads,
-        })
+        }
+        if config.select_episodes:
+            summary["selection"] = _select(config, run_dir, progress)
+            summary["wall_time_s"] = clock.elapsed()
+        write_json(run_dir / SUMMARY_FILE, summary)
     finally:
         if env is not None:
             env.close()
         if logger is not None:
             logger.close()
     return run_dir / MODEL_FILE
+
+
+def _select(config: TrainConfig, run_dir: Path, progress: bool) -> dict[str, Any]:
+    """Checkpoint selection (:mod:`kilo_env.training.select`); writes ``DIR/selection.json``
+    and returns it."""
+    from kilo_env.training.select import SELECT_FILE, select_checkpoint
+
+    report = select_checkpoint(run_dir, config.select_episodes, config.select_max_cycles,
+                               progress=progress)
+    write_json(run_dir / SELECT_FILE, report)
+    return report
 
 
 def _warm_start(config: TrainConfig, model: PPO, env: VecNormalize, run_dir: Path,
@@ -362,7 +389,9 @@ def _warm_start(config: TrainConfig, model: PPO, env: VecNormalize, run_dir: Pat
     result = warm_start(model, teacher_env, teacher=ws["teacher"], rounds=ws["rounds"],
                         epochs=ws["epochs"], learning_rate=ws["learning_rate"],
                         seed=config.seed, progress=progress,
-                        should_stop=(lambda: stop.requested) if stop is not None else None)
+                        should_stop=(lambda: stop.requested) if stop is not None else None,
+                        dagger_rounds=ws["dagger_rounds"], dagger_epochs=ws["dagger_epochs"],
+                        sampling=config.deploy_sampling)
     env.obs_rms = teacher_env.obs_rms.copy()
     env.ret_rms = teacher_env.ret_rms.copy()
     teacher_env.close()

@@ -40,7 +40,14 @@ from typing import Any
 import numpy as np
 
 from kilo_env.inbox import MAX_SENDERS
-from kilo_env.observation import DIST_MAX, NEIGHBOUR_SLOTS, OWN_SLOTS, ObservationLayout
+from kilo_env.observation import (
+    BUILT_IN_NEIGHBOUR,
+    BUILT_IN_OWN,
+    DIST_MAX,
+    NEIGHBOUR_SLOTS,
+    OWN_SLOTS,
+    ObservationLayout,
+)
 from kilo_env.payload import ESTIMATE_Q_MAX, ESTIMATE_SCALE, LIGHT_MAX
 
 __all__ = [
@@ -56,11 +63,10 @@ __all__ = [
     "robot_paper_params",
 ]
 
-FIRMWARE_OWN_SLOTS = ("light", "light_change", "estimate", "clock", "heard", "last_motion",
-                      "last_update", "last_signal")
-"""The own slots the firmware fills, in the env's order."""
-FIRMWARE_NEIGHBOUR_SLOTS = ("present", "distance", "estimate", "signal")
-"""The neighbour-block slots the firmware fills, in the env's order."""
+FIRMWARE_OWN_SLOTS = BUILT_IN_OWN
+"""The own slots the firmware fills: the registry's built-in ones (``kilo_env.observation``)."""
+FIRMWARE_NEIGHBOUR_SLOTS = BUILT_IN_NEIGHBOUR
+"""The neighbour-block slots the firmware fills."""
 TICKS_PER_STEP = 32
 """``kilo_ticks`` per control step (~31-32 ticks per second: one step ~ 1 s, as the
 authors' firmware decides every 32 ticks)."""
@@ -99,7 +105,8 @@ class Contract:
         if own != FIRMWARE_OWN_SLOTS or nb != FIRMWARE_NEIGHBOUR_SLOTS:
             raise ValueError(f"the firmware builds the slots {FIRMWARE_OWN_SLOTS} + "
                              f"{FIRMWARE_NEIGHBOUR_SLOTS}; the env has {own} + {nb}: "
-                             "extend kilo_env/firmware (contract.py and c/ke_obs.c)")
+                             "implement the others in kilo_env/firmware (c/ke_obs.c and "
+                             "robot.py), then mark them built_in")
         if float(self.r_comm_mm) != int(self.r_comm_mm) or int(self.r_comm_mm) < 1:
             raise ValueError(f"r_comm_mm must be a whole number of mm >= 1, got "
                              f"{self.r_comm_mm!r}")

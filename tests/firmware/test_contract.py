@@ -140,3 +140,40 @@ def test_bad_contracts():
         Contract(lay, r_comm_mm=99.5)
     with pytest.raises(ValueError, match="nb_cap"):
         Contract(lay, nb_cap=4)
+
+
+def test_the_firmware_writes_exactly_the_registrys_built_in_slots():
+    """One slot registry: the C (``ke_obs.c``) and its Python twin (``robot.py``) write the
+    built-in slots of ``kilo_env.observation`` and no other."""
+    import re
+    from pathlib import Path
+
+    import kilo_env.firmware as fw
+    from kilo_env.observation import (
+        BUILT_IN_NEIGHBOUR,
+        BUILT_IN_OWN,
+        NEIGHBOUR_SLOTS,
+        OWN_SLOTS,
+    )
+
+    assert BUILT_IN_OWN == tuple(s.name for s in OWN_SLOTS if s.built_in)
+    assert BUILT_IN_NEIGHBOUR == tuple(s.name for s in NEIGHBOUR_SLOTS if s.built_in)
+    root = Path(fw.__file__).parent
+    c = (root / "c" / "ke_obs.c").read_text()
+    assert set(re.findall(r"obs\[KE_O_(\w+)", c)) == {n.upper() for n in BUILT_IN_OWN}
+    assert set(re.findall(r"b\[KE_NB_(\w+)", c)) == {n.upper() for n in BUILT_IN_NEIGHBOUR}
+    twin = (root / "robot.py").read_text()
+    assert set(re.findall(r'obs\[own\["(\w+)"\]', twin)) == set(BUILT_IN_OWN)
+    assert set(re.findall(r'nbo\["(\w+)"\]', twin)) == set(BUILT_IN_NEIGHBOUR)
+
+
+def test_a_slot_the_firmware_does_not_build_is_refused(monkeypatch):
+    import dataclasses
+
+    import kilo_env.firmware.contract as contract
+    import kilo_env.observation as observation
+
+    extra = dataclasses.replace(observation.OWN_SLOTS[0], name="register", built_in=False)
+    monkeypatch.setattr(contract, "OWN_SLOTS", (*observation.OWN_SLOTS, extra))
+    with pytest.raises(ValueError, match="implement the others"):
+        Contract(ObservationLayout(4, 8))

@@ -49,8 +49,37 @@ class _View:
         self.layout, self.config, self.horizon_s = base.layout, base.config, base.horizon_s
 
 
+def test_dagger_rounds_add_the_students_states_labelled_by_the_teacher(tmp_path):
+    config = tiny_config(env={"field": "random", "reward": "local"}, clock="absolute",
+                         warm_start={"rounds": 1, "epochs": 2, "max_cycles": 30,
+                                     "n_robots": 10, "dagger_rounds": 2, "dagger_epochs": 1})
+    train(config, tmp_path, progress=False)
+    report = json.loads((tmp_path / IMITATION_FILE).read_text())
+    assert report["samples"] == 3 * 30 * 20  # the teacher's episode and two of the student's
+    assert len(report["accuracy"]) == 2 + 2 * 1
+    assert report["dagger_rounds"] == 2
+
+
+def test_a_student_drives_the_env_while_the_teacher_labels():
+    from kilo_env.actions import Motion
+
+    config = tiny_config(env={"field": "random", "reward": "local"}, clock="absolute")
+    env = make_stage_env(config, 1, seed=3)
+    teacher_only = collect(env, "paper", rounds=1, seed=4)
+    stops = collect(env, "paper", rounds=1, seed=4,
+                    student=lambda view: np.zeros((len(view), 3), dtype=np.int64))
+    layout = env.venv.venv.base.layout
+    first = layout.own_offsets["last_motion"]
+    last_motion = stops.obs[1:, :, first:first + 4].argmax(axis=-1)
+    assert (last_motion == Motion.STOP).all()  # the env did what the student said
+    assert (stops.actions[:, :, 0] != Motion.STOP).any()  # the labels are the teacher's
+    assert np.array_equal(stops.obs[0], teacher_only.obs[0])
+    assert not np.array_equal(stops.obs, teacher_only.obs)
+
+
 @pytest.mark.parametrize("bad, match", [
     ({"teacher": "ppo:x"}, "teacher"), ({"rounds": 0}, "rounds"), ({"epochs": 1.5}, "epochs"),
+    ({"dagger_rounds": -1}, "dagger_rounds"), ({"dagger_epochs": 0}, "dagger_epochs"),
     ({"learning_rate": -1.0}, "learning_rate"), ({"nope": 1}, "unknown"),
     ({"n_robots": 7}, "divide"),
 ])

@@ -1,0 +1,60 @@
+"""Checkpoint selection: a real tiny run keeps every checkpoint, scores each on the ``train``
+suite and makes the best one the final model."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from kilo_env.baselines.experiments.suites import PolicySpec, run_suites, suite
+from kilo_env.training.checkpoint import MODEL_FILE, NORMALIZE_FILE, SUMMARY_FILE
+from kilo_env.training.policy import normalize_path_of
+from kilo_env.training.select import SELECT_FILE, SELECT_SEED, candidates, select_checkpoint
+from kilo_env.training.train import train
+from tests.training.conftest import tiny_config
+
+
+@pytest.fixture(scope="module")
+def selected_run(tmp_path_factory):
+    run = tmp_path_factory.mktemp("run")
+    config = tiny_config(total_steps=1600, checkpoint_every=320, select_episodes=1,
+                         select_max_cycles=12)
+    train(config, run, progress=False)
+    return run
+
+
+def test_every_checkpoint_is_kept_and_the_best_one_is_final(selected_run):
+    found = candidates(selected_run)
+    assert len(found) >= 4  # pruning keeps 3 without selection
+    report = json.loads((selected_run / SELECT_FILE).read_text())
+    assert json.loads((selected_run / SUMMARY_FILE).read_text())["selection"] == report
+    scores = {int(k): v for k, v in report["scores"].items()}
+    assert sorted(scores) == [steps for steps, _ in found]
+    assert report["selected_steps"] == min(scores, key=lambda k: (scores[k], -k))
+    best = dict(found)[report["selected_steps"]]
+    assert (selected_run / MODEL_FILE).read_bytes() == best.read_bytes()
+    assert (selected_run / NORMALIZE_FILE).read_bytes() == normalize_path_of(best).read_bytes()
+
+
+def test_scores_are_the_suites_own(selected_run):
+    """A selection score is the train suite's score of that checkpoint on the selection's
+    seed, recomputed independently."""
+    report = json.loads((selected_run / SELECT_FILE).read_text())
+    steps, path = candidates(selected_run)[0]
+    s = suite("train").with_overrides(episodes=1, max_cycles=12)
+    result = run_suites([PolicySpec("c", f"ppo:{path}")], [s], seed=SELECT_SEED,
+                        progress=False)["train"]["c"]
+    assert result.score() == pytest.approx(report["scores"][str(steps)])
+
+
+def test_no_checkpoint_is_refused(tmp_path):
+    with pytest.raises(ValueError, match="no checkpoint to select from"):
+        select_checkpoint(tmp_path, 1)
+
+
+@pytest.mark.parametrize("bad, match", [({"select_episodes": -1}, "select_episodes"),
+                                        ({"select_max_cycles": 0}, "select_max_cycles")])
+def test_bad_selection_settings(bad, match):
+    with pytest.raises(ValueError, match=match):
+        tiny_config(**bad)
