@@ -44,6 +44,13 @@ def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true",
                    help="also build the project for the host and for the ATmega328P (without "
                    "kilolib) and print the sizes")
+    p.add_argument("--replay", type=int, default=0, metavar="EPISODES",
+                   help="with --check: record EPISODES seeded episodes (seeds 0, 1, ...) of "
+                   "the policy on its env and replay every robot's observations through the "
+                   "host build; print how often the C took its Python reference's action "
+                   "(and, for ppo, how often the integer network took the float one's)")
+    p.add_argument("--replay-steps", type=int, default=300, metavar="T",
+                   help="control steps per replayed episode (default 300)")
     return p
 
 
@@ -76,6 +83,11 @@ def run_export(args: argparse.Namespace) -> int:
         if args.ticks_per_step < 1:
             raise ValueError(f"--ticks-per-step must be >= 1, got {args.ticks_per_step}")
         kwargs["ticks_per_step"] = args.ticks_per_step
+    if args.replay < 0 or args.replay_steps < 1:
+        raise ValueError(f"--replay must be >= 0 and --replay-steps >= 1, got {args.replay} "
+                         f"and {args.replay_steps}")
+    if args.replay and not args.check:
+        raise ValueError("--replay needs --check (it runs the host build)")
     project = export_policy(args.policy, args.out, **kwargs)
     print(f"kilo-env export: wrote {project.out} ({project.policy}); build the robot program "
           f"with: make -C {project.out} KILOLIB=/path/to/kilolib")
@@ -87,7 +99,30 @@ def run_export(args: argparse.Namespace) -> int:
         print(f"host build: ok; ATmega328P without kilolib: text {s.text} B, data {s.data} B, "
               f"bss {s.bss} B (own part {s.own_text} B of {s.text_budget} B; with kilolib "
               f"~{s.robot_text} B of flash, ~{s.robot_ram} B of data + bss)")
+    if args.replay:
+        print(replay_report(project, args.replay, args.replay_steps))
     return 0
+
+
+def replay_report(project: Any, episodes: int, steps: int) -> str:
+    """One line: the agreement of ``project``'s host build with its Python reference on
+    ``episodes`` recorded episodes of ``steps`` steps (seeds 0 ..)."""
+    from kilo_env.firmware.replay import record, replay_paper, replay_ppo
+
+    seeds = tuple(range(episodes))
+    if project.policy == "paper":
+        from kilo_env.baselines.paper import PaperController
+
+        ref = PaperController(project.replay_params, project.contract.layout)
+        agreement = replay_paper(project, record(project.env, ref, seeds, steps))[0]
+        return (f"replay: {agreement.c_vs_ref:,} of {agreement.robot_steps:,} robot-steps the "
+                "C took PaperController's action")
+    agreement = replay_ppo(project, record(project.env, project.ppo_policy, seeds, steps))[0]
+    parts = ", ".join(f"{name} {100 * v:.1f} %" for name, v in
+                      zip(("motion", "update", "signal"), agreement.per_part(), strict=True))
+    return (f"replay: {agreement.c_vs_ref:,} of {agreement.robot_steps:,} robot-steps the C "
+            f"took the integer network's action; the integer network took the float "
+            f"policy's on {100 * agreement.ref_vs_float:.1f} % ({parts})")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -62,6 +62,8 @@ class Project:
     """The :class:`~kilo_env.firmware.qnet.QuantNet` (learned policies)."""
     ppo_policy: Any = None
     """The loaded float policy (learned policies)."""
+    env: Any = None
+    """The ParallelEnv the contract was made for (replays record on it)."""
 
 
 def paper_env(**env_kwargs: Any) -> Any:
@@ -160,7 +162,8 @@ def export_paper(out: str | Path, params: Any = None, env: Any = None,
                                                   _estimate_weights(env),
                                                   "Policy: the paper's controller."),
                    {}, meta)
-    return Project(out, "paper", contract, constants, params, robot_paper_params(params))
+    return Project(out, "paper", contract, constants, params, robot_paper_params(params),
+                   env=env)
 
 
 def export_ppo(out: str | Path, run: str | Path, env: Any = None,
@@ -197,7 +200,7 @@ def export_ppo(out: str | Path, run: str | Path, env: Any = None,
     _write_project(out, "mlp.c", _config_header(contract, "ppo", {}, _estimate_weights(env),
                                                 f"Policy: ppo:{run}."),
                    {"ke_weights.h": qnet.weights_header()}, meta)
-    return Project(out, "ppo", contract, qnet=qnet, ppo_policy=policy)
+    return Project(out, "ppo", contract, qnet=qnet, ppo_policy=policy, env=env)
 
 
 def export_policy(spec: str, out: str | Path, **kwargs: Any) -> Project:

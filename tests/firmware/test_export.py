@@ -82,3 +82,32 @@ def test_ppo_project_files(ppo_project):
     w = (out / "ke_weights.h").read_text()
     assert "KE_ROM" in w and "#define KE_MLP_N_IN 75" in w
     assert json.loads((out / "export.json").read_text())["parameters"] == 9934
+
+
+def test_cli_replay_reports_the_agreement(tmp_path, capsys, ppo_run):
+    """``--check --replay``: the host build replays recorded episodes of the policy; the line
+    counts every robot-step (episodes x steps x robots)."""
+    from tests.firmware.conftest import require_tools
+
+    require_tools("cc", "make", "avr-gcc")
+    assert run_export(_parse(["export", "--policy", "paper", "--out", str(tmp_path / "p"),
+                              "--check", "--replay", "1", "--replay-steps", "20"])) == 0
+    out = capsys.readouterr().out
+    assert "replay: 800 of 800 robot-steps the C took PaperController's action" in out
+    assert run_export(_parse(["export", "--policy", f"ppo:{ppo_run}", "--out",
+                              str(tmp_path / "q"), "--check", "--replay", "2",
+                              "--replay-steps", "10"])) == 0
+    line = capsys.readouterr().out.splitlines()[-1]
+    cfg = json.loads((ppo_run / "config.json").read_text())
+    robots = cfg["curriculum"][-1]["n_robots"]
+    assert line.startswith(f"replay: {2 * 10 * robots:,} of {2 * 10 * robots:,} robot-steps")
+    assert "integer network took the float policy's on" in line
+
+
+def test_cli_replay_needs_check(tmp_path):
+    with pytest.raises(ValueError, match="--replay needs --check"):
+        run_export(_parse(["export", "--policy", "paper", "--out", str(tmp_path / "p"),
+                           "--replay", "1"]))
+    with pytest.raises(ValueError, match="--replay must be >= 0"):
+        run_export(_parse(["export", "--policy", "paper", "--out", str(tmp_path / "p"),
+                           "--check", "--replay", "-1"]))
