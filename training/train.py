@@ -163,14 +163,36 @@ class StopRequest(BaseCallback):
     def __init__(self) -> None:
         super().__init__()
         self.requested = False
+        self.rollout_start: int | None = None
 
     def handle(self, signum: int, frame: Any) -> None:
         if self.requested and signum == signal.SIGINT:
             raise KeyboardInterrupt
         self.requested = True
 
+    def _on_rollout_start(self) -> None:
+        self.rollout_start = int(self.model.num_timesteps)
+
     def _on_step(self) -> bool:
         return not self.requested
+
+    def discard_partial_rollout(self, model: PPO) -> None:
+        """An interrupted rollout is never trained on: count only the steps the weights
+        learned from, so a resumed run ends where an uninterrupted one does."""
+        if self.rollout_start is not None:
+            model.num_timesteps = self.rollout_start
+
+
+def planned_steps(config: TrainConfig, start: int = 0) -> int:
+    """The agent-step count a run from ``start`` ends at: SB3 trains whole rollouts
+    (``n_slots * ppo.n_steps`` agent-steps), so every stage ends at the first rollout
+    boundary at or past its share of ``total_steps``."""
+    rollout = config.n_slots * config.ppo.n_steps
+    pos = start
+    for end in config.stage_bounds():
+        if pos < end:
+            pos += -(-(end - pos) // rollout) * rollout
+    return pos
 
 
 @contextlib.contextmanager
@@ -271,6 +293,12 @@ def _run(config: TrainConfig, run_dir: Path, state: CheckpointState | None, prog
     set_random_seed(config.seed)
     clock = WallClock(state.wall_time_s if state else 0.0)
     start = state.num_timesteps if state else 0
+    planned = planned_steps(config, start)
+    if planned != config.total_steps:
+        notice(f"total_steps {config.total_steps:,} is not a whole number of rollouts "
+               f"({config.n_slots} slots x {config.ppo.n_steps} steps = "
+               f"{config.n_slots * config.ppo.n_steps:,} agent-steps): this run trains to "
+               f"{planned:,}")
     bounds = config.stage_bounds()
     model: PPO | None = None
     env: VecNormalize | None = None
@@ -337,6 +365,7 @@ def _run(config: TrainConfig, run_dir: Path, state: CheckpointState | None, prog
             except KeyboardInterrupt:
                 if model is None or not stepped:
                     raise TrainingInterrupted(None) from None
+                stop.discard_partial_rollout(model)
                 state = write_checkpoint(run_dir, model, env, stage, clock.elapsed(),
                                          _keep(config))
                 raise TrainingInterrupted(state) from None

@@ -46,7 +46,8 @@ class StartSteps(BaseCallback):
 
 
 def interrupted_run(path: Path, total: int = 1920, at: int = 700) -> int:
-    """A run of ``total`` steps interrupted at ``at`` (checkpoints 320, 640, ``at``)."""
+    """A run of ``total`` steps interrupted at ``at``: its checkpoint counts the whole rollouts
+    trained on (320-step rollouts: 640 for ``at=700``), the periodic ones are 320, 640."""
     with pytest.raises(TrainingInterrupted) as stop:
         train(tiny_config(total_steps=total), path, progress=False, tensorboard=False,
               callbacks=[InterruptAt(at)])
@@ -64,17 +65,17 @@ def no_temp_files(run: Path) -> bool:
 # --------------------------------------------------------------- 1. resume past total_steps
 def test_resume_past_total_steps_is_an_error_and_claims_no_file(tmp_path, capsys):
     steps = interrupted_run(tmp_path)
-    assert steps == 700 and not (tmp_path / "model.zip").exists()
+    assert steps == 640 and not (tmp_path / "model.zip").exists()
     capsys.readouterr()
     assert cli("--resume", "--out", str(tmp_path), "--total-steps", "320") == 2
     out, err = capsys.readouterr()
     assert "wrote" not in out
-    assert "700 agent-steps, already >= total_steps 320; nothing to do" in err
+    assert "640 agent-steps, already >= total_steps 320; nothing to do" in err
     assert not (tmp_path / "model.zip").exists()
     # the refused resume did not rewrite the run's config
     assert TrainConfig.load(tmp_path / "config.json").total_steps == 1920
     with pytest.raises(NothingToDo, match="nothing to do"):
-        train(tiny_config(total_steps=700), tmp_path, resume=True, progress=False)
+        train(tiny_config(total_steps=640), tmp_path, resume=True, progress=False)
     # the run finishes; then a resume of the finished run has nothing to do either
     assert cli("--resume", "--out", str(tmp_path)) == 0
     out, _ = capsys.readouterr()
@@ -113,15 +114,15 @@ def test_a_fresh_run_refuses_a_directory_with_checkpoints(tmp_path):
 def test_latest_naming_a_missing_model_falls_back_to_the_newest_intact(tmp_path, capsys):
     interrupted_run(tmp_path)
     ckpt = tmp_path / "checkpoints"
-    (ckpt / "model_0000000700.zip").unlink()
+    (ckpt / "model_0000000640.zip").unlink()
     capsys.readouterr()
     starts = StartSteps()
     train(tiny_config(total_steps=1920), tmp_path, resume=True, progress=False,
           tensorboard=False, callbacks=[starts])
     err = capsys.readouterr().err
-    assert str(ckpt / "latest.json") in err and str(ckpt / "model_0000000700.zip") in err
-    assert f"newest intact checkpoint {ckpt / 'model_0000000640.zip'}" in err
-    assert starts.starts[0] == 640  # it continued from the 640-step checkpoint
+    assert str(ckpt / "latest.json") in err and str(ckpt / "model_0000000640.zip") in err
+    assert f"newest intact checkpoint {ckpt / 'model_0000000320.zip'}" in err
+    assert starts.starts[0] == 320  # it continued from the 320-step checkpoint
     assert PPO.load(tmp_path / "model.zip", device="cpu").num_timesteps >= 1920
 
 
@@ -134,7 +135,7 @@ def test_latest_naming_a_missing_model_with_no_fallback_is_a_clear_error(tmp_pat
     assert cli("--resume", "--out", str(tmp_path)) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err
-    assert str(ckpt / "latest.json") in err and str(ckpt / "model_0000000700.zip") in err
+    assert str(ckpt / "latest.json") in err and str(ckpt / "model_0000000640.zip") in err
     assert "no other intact checkpoint" in err
     # a latest.json that is not JSON, with the checkpoints gone: the same
     (ckpt / "latest.json").write_text("{not json")
@@ -145,13 +146,13 @@ def test_latest_naming_a_missing_model_with_no_fallback_is_a_clear_error(tmp_pat
 def test_a_corrupt_checkpoint_model_is_not_resumed_from(tmp_path, capsys):
     interrupted_run(tmp_path)
     ckpt = tmp_path / "checkpoints"
-    (ckpt / "model_0000000700.zip").write_bytes(b"PK\x03\x04 truncated")
+    (ckpt / "model_0000000640.zip").write_bytes(b"PK\x03\x04 truncated")
     capsys.readouterr()
     starts = StartSteps()
     train(tiny_config(total_steps=1920), tmp_path, resume=True, progress=False,
           tensorboard=False, callbacks=[starts])
     assert "missing or damaged" in capsys.readouterr().err
-    assert starts.starts[0] == 640
+    assert starts.starts[0] == 320
 
 
 # ------------------------------------------------ 3. + 6. kills: stale temp files, kill -9 + resume

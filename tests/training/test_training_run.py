@@ -65,12 +65,12 @@ def test_interrupt_checkpoints_and_resume_finishes_the_run(tmp_path):
     with pytest.raises(TrainingInterrupted) as stop:
         train(config, tmp_path, progress=False, callbacks=[InterruptAt(700)])
     state = stop.value.state
-    assert 700 <= state.num_timesteps < config.total_steps
+    assert state.num_timesteps == 640  # the whole rollouts trained on before step 700
     assert read_checkpoint(tmp_path) == state
     assert not (tmp_path / "model.zip").exists()
     train(config, tmp_path, resume=True, progress=False)
     final = PPO.load(tmp_path / "model.zip", device="cpu")
-    assert final.num_timesteps >= config.total_steps
+    assert final.num_timesteps == config.total_steps
     # a resumed run must use the saved config (only total_steps may change)
     with pytest.raises(ValueError, match="differ"):
         train(tiny_config(total_steps=1920, seed=9), tmp_path, resume=True, progress=False)
@@ -140,3 +140,25 @@ def test_ppo_policy_rejects_a_mismatched_env_and_missing_models(tmp_path):
     policy.reset(0, 2)
     with pytest.raises(ValueError, match="shape"):
         policy.act(np.zeros((3, policy.obs_dim), dtype=np.float32))
+
+
+def test_the_run_ends_at_the_planned_whole_rollouts_even_after_a_mid_rollout_resume(tmp_path):
+    """SB3 trains whole rollouts (20 slots x 16 steps = 320 agent-steps here): a run ends at
+    :func:`planned_steps` and says so; an interruption inside a rollout counts only the
+    trained steps, so the resumed run ends where the uninterrupted one does."""
+    from kilo_env.training.checkpoint import SUMMARY_FILE
+    from kilo_env.training.train import TrainingInterrupted, planned_steps
+    from tests.training.conftest import InterruptAt
+
+    config = tiny_config(total_steps=1300)
+    assert planned_steps(config) == 1600  # stage 1 ends at 960 (>= 650), stage 2 at 1600
+    assert planned_steps(tiny_config(total_steps=1280)) == 1280
+    whole = tmp_path / "whole"
+    train(config, whole, progress=False)
+    assert json.loads((whole / SUMMARY_FILE).read_text())["num_timesteps"] == 1600
+    cut = tmp_path / "cut"
+    with pytest.raises(TrainingInterrupted) as info:
+        train(config, cut, progress=False, callbacks=[InterruptAt(1100)])
+    assert info.value.state.num_timesteps == 960  # the rollout 960..1280 was not trained on
+    train(config, cut, resume=True, progress=False)
+    assert json.loads((cut / SUMMARY_FILE).read_text())["num_timesteps"] == 1600
