@@ -186,7 +186,7 @@ class PPOSettings:
 
 
 WARM_START_KEYS = ("teacher", "rounds", "epochs", "learning_rate", "n_robots", "max_cycles",
-                   "dagger_rounds", "dagger_epochs")
+                   "dagger_rounds", "dagger_epochs", "teacher_kwargs")
 
 
 @dataclass
@@ -227,7 +227,8 @@ class TrainConfig:
     (default 1e-3), ``n_robots`` and ``max_cycles`` of the teacher's episodes (default: the
     last stage's robots and 1000 steps), ``dagger_rounds`` (DAgger rounds after the cloning,
     each ``rounds`` episodes of the student labelled by the teacher; default 0) and
-    ``dagger_epochs`` (passes over all the data after each, default 3)."""
+    ``dagger_epochs`` (passes over all the data after each, default 3) and
+    ``teacher_kwargs`` (the teacher's keywords, e.g. ``{"variant": "text"}``)."""
     deploy_sampling: str = "none"
     """How ``ppo:DIR`` policies act after training, see :data:`SAMPLING_MODES`."""
     select_episodes: int = 0
@@ -306,7 +307,7 @@ class TrainConfig:
             return None
         defaults = {"teacher": "paper", "rounds": 2, "epochs": 6, "learning_rate": 1e-3,
                     "n_robots": self.curriculum[-1].n_robots, "max_cycles": 1000,
-                    "dagger_rounds": 0, "dagger_epochs": 3}
+                    "dagger_rounds": 0, "dagger_epochs": 3, "teacher_kwargs": {}}
         unknown = sorted(set(self.warm_start) - set(defaults))
         if unknown:
             raise ValueError(f"warm_start: unknown key(s) {unknown}; allowed: {sorted(defaults)}")
@@ -317,6 +318,13 @@ class TrainConfig:
                              f"{teachers}, got {out['teacher']!r}")
         for key in ("rounds", "epochs", "n_robots", "max_cycles"):
             out[key] = _int(f"warm_start.{key}", out[key], 1)
+        out["teacher_kwargs"] = _mapping("warm_start.teacher_kwargs", out["teacher_kwargs"])
+        try:  # the teacher's own checks, e.g. an unknown PaperParams field
+            from kilo_env.baselines import make_policy
+
+            make_policy(out["teacher"], **out["teacher_kwargs"])
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"warm_start.teacher_kwargs: {err}") from None
         out["dagger_rounds"] = _int("warm_start.dagger_rounds", out["dagger_rounds"], 0)
         out["dagger_epochs"] = _int("warm_start.dagger_epochs", out["dagger_epochs"], 1)
         out["learning_rate"] = _float("warm_start.learning_rate", out["learning_rate"], 0.0,

@@ -65,11 +65,11 @@ class ImitationResult:
                 "policy_loss": self.policy_loss, "value_loss": self.value_loss}
 
 
-def _teacher(name: str, base: Any) -> Any:
+def _teacher(name: str, base: Any, kwargs: dict[str, Any] | None = None) -> Any:
     from kilo_env.baselines import make_policy
 
     env_like = _EnvView(base)
-    return make_policy(name, env=env_like)
+    return make_policy(name, env=env_like, **(kwargs or {}))
 
 
 class _EnvView:
@@ -88,12 +88,14 @@ def _check_stop(should_stop: Callable[[], bool] | None) -> None:
 
 def collect(env: Any, teacher: str = "paper", rounds: int = 1, seed: int = 0,
             should_stop: Callable[[], bool] | None = None,
-            student: Callable[[np.ndarray], np.ndarray] | None = None) -> Rollouts:
+            student: Callable[[np.ndarray], np.ndarray] | None = None,
+            teacher_kwargs: dict[str, Any] | None = None) -> Rollouts:
     """Play ``rounds`` whole episodes of every swarm of ``env`` (a training env from
     :func:`kilo_env.training.envs.make_stage_env`) with the scripted ``teacher`` labelling
     every robot-step from its raw observation. ``student`` (DAgger): a function of the
     policy's view ``(S, D)`` that returns the actions ``(S, 3)`` that drive the env instead
-    of the teacher's (the recorded actions stay the teacher's). ``should_stop``: polled every
+    of the teacher's (the recorded actions stay the teacher's). ``teacher_kwargs``: the
+    teacher's keywords (``{"variant": "text"}``). ``should_stop``: polled every
     step; KeyboardInterrupt once it returns True (a Ctrl-C of the training run)."""
     from kilo_env.training.envs import PolicyView
 
@@ -101,7 +103,7 @@ def collect(env: Any, teacher: str = "paper", rounds: int = 1, seed: int = 0,
     if not isinstance(view, PolicyView):
         raise ValueError("collect() needs a training env from make_stage_env")
     base = view.base
-    policy = _teacher(teacher, base)
+    policy = _teacher(teacher, base, teacher_kwargs)
     steps = base.max_cycles
     s = base.num_envs
     obs_all = np.empty((rounds * steps, s, base.layout.size), dtype=np.float32)
@@ -254,18 +256,21 @@ def _concat(a: Rollouts, b: Rollouts) -> Rollouts:
 def warm_start(model: Any, env: Any, teacher: str = "paper", rounds: int = 2, epochs: int = 6,
                learning_rate: float = 1e-3, seed: int = 0, progress: bool = False,
                should_stop: Callable[[], bool] | None = None, dagger_rounds: int = 0,
-               dagger_epochs: int = 3, sampling: str = "motion") -> ImitationResult:
+               dagger_epochs: int = 3, sampling: str = "motion",
+               teacher_kwargs: dict[str, Any] | None = None) -> ImitationResult:
     """:func:`collect` then :func:`clone`, then ``dagger_rounds`` rounds of DAgger (the
     module docstring, step 4): the whole warm start of a fresh run. The result's lists hold
     one entry per epoch of every fit, in order."""
-    data = collect(env, teacher, rounds, seed, should_stop=should_stop)
+    data = collect(env, teacher, rounds, seed, should_stop=should_stop,
+                   teacher_kwargs=teacher_kwargs)
     result = clone(model, env, data, epochs=epochs, batch_size=model.batch_size,
                    learning_rate=learning_rate, seed=seed, progress=progress,
                    should_stop=should_stop)
     for k in range(1, dagger_rounds + 1):
         stream = int(np.random.SeedSequence([seed, DAGGER_STREAM, k]).generate_state(1)[0])
         actor = student_actor(model, env, sampling, stream)
-        more = collect(env, teacher, rounds, stream, should_stop=should_stop, student=actor)
+        more = collect(env, teacher, rounds, stream, should_stop=should_stop, student=actor,
+                       teacher_kwargs=teacher_kwargs)
         data = _concat(data, more)
         again = clone(model, env, data, epochs=dagger_epochs, batch_size=model.batch_size,
                       learning_rate=learning_rate, seed=stream, progress=progress,

@@ -420,7 +420,8 @@ def _warm_start(config: TrainConfig, model: PPO, env: VecNormalize, run_dir: Pat
                         seed=config.seed, progress=progress,
                         should_stop=(lambda: stop.requested) if stop is not None else None,
                         dagger_rounds=ws["dagger_rounds"], dagger_epochs=ws["dagger_epochs"],
-                        sampling=config.deploy_sampling)
+                        sampling=config.deploy_sampling,
+                        teacher_kwargs=ws["teacher_kwargs"])
     env.obs_rms = teacher_env.obs_rms.copy()
     env.ret_rms = teacher_env.ret_rms.copy()
     teacher_env.close()

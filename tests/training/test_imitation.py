@@ -44,6 +44,23 @@ def test_collect_records_the_teachers_actions_on_the_policys_view():
     assert np.array_equal(teacher.act(raw), data.actions[0])
 
 
+def test_teacher_kwargs_pick_the_teachers_variant():
+    from kilo_env.baselines import make_policy
+    from kilo_env.vec_env import KiloVecEnv
+
+    config = tiny_config(env={"field": "random", "reward": "local"}, clock="absolute")
+    env = make_stage_env(config, 1, seed=3)
+    data = collect(env, "paper", rounds=1, seed=4, teacher_kwargs={"variant": "text"})
+    base = KiloVecEnv(n_swarms=2, n_robots=10, max_cycles=8, field="random", reward="local")
+    base.seed(4)
+    raw = base.reset()
+    for variant in ("text", "firmware"):
+        teacher = make_policy("paper", env=_View(base), variant=variant)
+        teacher.reset(int(np.random.SeedSequence([4, 0]).generate_state(1)[0]), 20)
+        same = np.array_equal(teacher.act(raw), data.actions[0])
+        assert same == (variant == "text")  # the variants differ in the first step's rules
+
+
 class _View:
     def __init__(self, base):
         self.layout, self.config, self.horizon_s = base.layout, base.config, base.horizon_s
@@ -80,6 +97,8 @@ def test_a_student_drives_the_env_while_the_teacher_labels():
 @pytest.mark.parametrize("bad, match", [
     ({"teacher": "ppo:x"}, "teacher"), ({"rounds": 0}, "rounds"), ({"epochs": 1.5}, "epochs"),
     ({"dagger_rounds": -1}, "dagger_rounds"), ({"dagger_epochs": 0}, "dagger_epochs"),
+    ({"teacher_kwargs": {"nope": 1}}, "teacher_kwargs.*nope"),
+    ({"teacher_kwargs": {"variant": "draft"}}, "teacher_kwargs.*variant"),
     ({"learning_rate": -1.0}, "learning_rate"), ({"nope": 1}, "unknown"),
     ({"n_robots": 7}, "divide"),
 ])
