@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -50,15 +51,22 @@ class Evaluation:
 
 def summarise(finals: list[dict[str, float]]) -> dict[str, dict[str, float]]:
     """``{metric: {"mean", "std", "min", "max"}}`` across episodes (std: population; 0 when
-    every episode is the same infinity, e.g. ``time_to_consensus_s`` = inf: not reached)."""
+    every episode is the same infinity, e.g. ``time_to_consensus_s`` = inf: not reached, and
+    inf when only some are infinite)."""
     if not finals:
         return {}
     out = {}
     for key in finals[0]:
         values = np.array([f[key] for f in finals], dtype=np.float64)
         same_inf = bool(np.isinf(values[0]) and (values == values[0]).all())
+        if same_inf:
+            std = 0.0
+        elif np.isinf(values).any():
+            std = math.inf
+        else:
+            std = float(values.std())
         out[key] = {"mean": float(values.mean()),
-                    "std": 0.0 if same_inf else float(values.std()),
+                    "std": std,
                     "min": float(values.min()), "max": float(values.max())}
     return out
 

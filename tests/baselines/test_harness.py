@@ -73,3 +73,15 @@ def test_cli_evaluate(tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary) >= {"policy", "config", "episodes", "final"}
     assert summary["final"]["time_s"]["mean"] == 10.0
+
+
+def test_summarise_a_metric_only_some_episodes_reach(recwarn):
+    """``time_to_consensus_s`` is inf in an episode that never agrees: mixed with finite
+    ones its spread is inf (not NaN with a numpy warning)."""
+    import math
+
+    out = summarise([{"t": math.inf}, {"t": 3.0}])
+    assert out["t"] == {"mean": math.inf, "std": math.inf, "min": 3.0, "max": math.inf}
+    assert summarise([{"t": math.inf}, {"t": math.inf}])["t"]["std"] == 0.0
+    assert summarise([{"t": 1.0}, {"t": 3.0}])["t"]["std"] == 1.0
+    assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
