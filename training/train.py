@@ -274,13 +274,16 @@ def _already_done(config: TrainConfig, saved: TrainConfig, run_dir: Path,
             f"{saved.total_steps:,})")
     copy_atomic(ckpt / state.model, final)
     copy_atomic(ckpt / state.vecnormalize, run_dir / NORMALIZE_FILE)
-    write_json(run_dir / SUMMARY_FILE, {
+    summary = {
         "num_timesteps": int(steps),
         "wall_time_s": float(state.wall_time_s),
         "stage_bounds": config.stage_bounds(),
         "torch_threads": config.torch_threads,
         "final_from_checkpoint": state.model,
-    })
+    }
+    if config.select_episodes:  # the kill may have come during the selection
+        summary["selection"] = _select(config, run_dir, progress=False)
+    write_json(run_dir / SUMMARY_FILE, summary)
     notice(f"checkpoint {ckpt / state.model} already reaches total_steps "
            f"{config.total_steps:,} ({steps:,} agent-steps); wrote the final model from it")
     return final

@@ -58,3 +58,19 @@ def test_no_checkpoint_is_refused(tmp_path):
 def test_bad_selection_settings(bad, match):
     with pytest.raises(ValueError, match=match):
         tiny_config(**bad)
+
+
+def test_a_run_killed_before_its_selection_selects_at_resume(tmp_path):
+    """The final files are gone (a kill after the last checkpoint): ``resume`` writes them
+    from the checkpoints and runs the selection it missed."""
+    config = tiny_config(total_steps=960, checkpoint_every=320, select_episodes=1,
+                         select_max_cycles=12)
+    train(config, tmp_path, progress=False)
+    first = json.loads((tmp_path / SELECT_FILE).read_text())
+    for name in (MODEL_FILE, NORMALIZE_FILE, SUMMARY_FILE, SELECT_FILE):
+        (tmp_path / name).unlink()
+    train(config, tmp_path, resume=True, progress=False)
+    again = json.loads((tmp_path / SELECT_FILE).read_text())
+    assert again == first  # the same candidates, the same seeded episodes, the same choice
+    best = dict(candidates(tmp_path))[again["selected_steps"]]
+    assert (tmp_path / MODEL_FILE).read_bytes() == best.read_bytes()
