@@ -248,6 +248,10 @@ class PaperParams:
     @classmethod
     def for_env(cls, env: Any, **overrides: Any) -> PaperParams:
         """Parameters with ``r_comm_mm`` and ``dt_s`` taken from a kilo_env env."""
+        unknown = sorted(set(overrides) - {f.name for f in fields(cls)})
+        if unknown:
+            raise ValueError(f"not a PaperParams field: {', '.join(unknown)}; allowed: "
+                             f"{', '.join(f.name for f in fields(cls))}")
         swarm = env.config.swarm
         values = {"r_comm_mm": swarm.r_comm_m * 1000.0, "dt_s": swarm.dt_s}
         values.update(overrides)

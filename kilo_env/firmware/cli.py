@@ -35,10 +35,18 @@ def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
                    "directory or model .zip; refused before anything is written when its "
                    "actor does not fit the ATmega328P: 22,864 B of own flash, 1,536 B of "
                    "data + bss, see docs/FIRMWARE.md)")
-    p.add_argument("--out", type=Path, required=True, help="project directory to write")
+    p.add_argument("--out", type=Path, required=True,
+                   help="project folder to write, as one unit (a temporary folder beside it "
+                   "takes its place when complete): a new or empty folder, or an earlier "
+                   "export (a folder with export.json), which is replaced with everything "
+                   "in it; never a symlink")
+    p.add_argument("--force", action="store_true",
+                   help="also replace a non-empty --out folder that is not an earlier "
+                   "export (everything in it is removed)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="a PaperParams field for --policy paper (repeatable), e.g. "
-                   "--set distance_rule=last")
+                   "--set distance_rule=last; refused when the robot's C type cannot hold "
+                   "it (the error gives the allowed range)")
     p.add_argument("--ticks-per-step", type=int, default=None,
                    help="kilo_ticks per control step on the robot (default 32, ~1 s)")
     p.add_argument("--check", action="store_true",
@@ -62,12 +70,20 @@ def _value(text: str) -> Any:
 
 
 def _overrides(pairs: Sequence[str]) -> dict[str, Any]:
+    """``--set NAME=VALUE`` pairs as PaperParams keywords; ValueError naming an unknown
+    NAME and listing the allowed ones."""
+    from kilo_env.baselines.paper import PAPER_PARAM_NAMES
+
     out = {}
     for pair in pairs:
         name, sep, value = pair.partition("=")
+        name = name.strip()
         if not sep or not name:
             raise ValueError(f"--set takes NAME=VALUE, got {pair!r}")
-        out[name.strip()] = _value(value.strip())
+        if name not in PAPER_PARAM_NAMES:
+            raise ValueError(f"--set {name}: not a parameter of the paper's controller; "
+                             f"allowed: {', '.join(PAPER_PARAM_NAMES)}")
+        out[name] = _value(value.strip())
     return out
 
 
@@ -78,7 +94,7 @@ def run_export(args: argparse.Namespace) -> int:
     overrides = _overrides(args.set)
     if overrides and args.policy != "paper":
         raise ValueError("--set applies to --policy paper only")
-    kwargs: dict[str, Any] = dict(overrides)
+    kwargs: dict[str, Any] = dict(overrides, force=bool(getattr(args, "force", False)))
     if args.ticks_per_step is not None:
         if args.ticks_per_step < 1:
             raise ValueError(f"--ticks-per-step must be >= 1, got {args.ticks_per_step}")

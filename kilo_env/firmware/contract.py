@@ -270,6 +270,10 @@ class QuantisedDraws:
 # ---------------------------------------------------------------------- the paper's controller
 U16_MAX = 0xFFFF
 """The largest step count or counter the C controller holds (``uint16_t``)."""
+C_RANGES = {"uint16_t": (0, U16_MAX), "int16_t": (-0x8000, 0x7FFF),
+            "int32_t": (-2**31, 2**31 - 1)}
+"""The range of each C type a ``KE_PAPER_*`` constant lands in (``c/paper.c``)."""
+INT32_MAX = C_RANGES["int32_t"][1]
 
 
 def _whole_ms(name: str, seconds: float) -> int:
@@ -280,12 +284,27 @@ def _whole_ms(name: str, seconds: float) -> int:
     return int(round(ms))
 
 
-def _u16(name: str, value: int) -> int:
-    """``value`` if a ``uint16_t`` holds it, else ValueError naming the parameter."""
-    if not 0 <= value <= U16_MAX:
-        raise ValueError(f"{name} gives {value} on the robot, more than its uint16 counter "
-                         f"holds ({U16_MAX}): choose a smaller {name} (or a longer dt_s)")
-    return int(value)
+def _fits(name: str, value: Any, q: int, ctype: str, per_unit: float, unit: str,
+          what: str, low: float = 0.0, high: float | None = None) -> int:
+    """``q``, the robot integer of the parameter ``name`` (= ``value``), if the C type
+    ``ctype`` holds it (and it is at most ``high`` when given); else a one-line ValueError
+    naming the parameter, its value and its allowed range, ``[low, top / per_unit]``
+    (``top``: the type's largest value, or ``high``) in the parameter's ``unit``."""
+    lo, hi = C_RANGES[ctype]
+    top = hi if high is None else min(hi, high)
+    if lo <= q <= top:
+        return int(q)
+    unit_text = f" {unit}" if unit else ""
+    article = "an" if ctype[0] in "aeiou" else "a"
+    raise ValueError(f"{name}={value!r} does not fit the robot: it becomes {q:,} {what}, "
+                     f"held in {article} {ctype} (at most {top:,}); allowed {name}: {low:g} to "
+                     f"{top / per_unit:g}{unit_text}")
+
+
+def _u16(name: str, value: Any, q: int, per_unit: float, unit: str = "s",
+         what: str = "control steps") -> int:
+    """:func:`_fits` for a ``uint16_t`` counter."""
+    return _fits(name, value, q, "uint16_t", per_unit, unit, what)
 
 
 def _lost_decisions(cbpt: Any) -> int:
@@ -301,7 +320,8 @@ def _lost_decisions(cbpt: Any) -> int:
         if total >= cbpt.lost_s - 1e-9:
             return n
         if n >= U16_MAX:
-            return _u16("lost_s", n + 1)
+            needed = max(n + 1, math.ceil((cbpt.lost_s - 1e-9) / step_s))
+            return _u16("lost_s", cbpt.lost_s, needed, 1.0 / step_s, what="decisions")
 
 
 def paper_constants(params: Any) -> dict[str, int]:
@@ -314,45 +334,75 @@ def paper_constants(params: Any) -> dict[str, int]:
     ``u < p`` is ``U < ceil(65536 p)``. Times the Python controller adds up as float seconds
     (the consensus credit, the sampling time) are whole ms on the robot; CBPT's durations are
     the step counts of :class:`CBPTParams` (``kilo_env.timing.steps_of``) and its unchanged
-    time a count of decisions (:func:`_lost_decisions`). A value the robot cannot hold is a
-    ValueError naming its parameter.
+    time a count of decisions (:func:`_lost_decisions`).
+
+    Every value is checked against the C type it lands in (``c/paper.c``): the distance
+    threshold against the ``uint16_t`` distance it is compared with, the stop band and light
+    change against the ``int16_t`` light terms, the rise tolerance against the ``int32_t``
+    error difference, the times in ms against the ``int32_t`` / ``uint32_t`` clocks (with
+    the step added to them), counters and step counts against ``uint16_t``. A value the robot
+    cannot hold is a one-line ValueError naming its parameter, its value and the allowed
+    range.
     """
     from kilo_env.timing import steps_of
 
     cbpt = params.cbpt()
-    dt_ms = _whole_ms("dt_s", params.dt_s)
+    dt = params.dt_s
+    dt_ms = _whole_ms("dt_s", dt)
     period_ms = _whole_ms("consensus_period_s", params.consensus_period_s)
     sample_ms = _whole_ms("sample_period_s", params.sample_period_s)
     pause_ms = _whole_ms("init_pause_s", params.init_pause_s)
     if sample_ms < 1:
         raise ValueError(f"the firmware needs sample_period_s >= 1 ms, got {sample_ms} ms")
-    init_samples = _u16("init_samples", int(params.init_samples))
-    if init_samples * sample_ms + dt_ms > 2**31 - 1:  # the sampling time in a uint32 ms
-        raise ValueError(f"init_samples x sample_period_s ({init_samples} x {sample_ms} ms) "
-                         "overflows the robot's sampling clock")
+    # the iteration credit (int32_t ms) holds at most the period plus one step
+    _fits("dt_s", dt, dt_ms, "int32_t", 1000.0, "s", "ms")
+    _fits("consensus_period_s", params.consensus_period_s, period_ms, "int32_t", 1000.0, "s",
+          "ms", high=INT32_MAX - dt_ms)
+    _fits("init_pause_s", params.init_pause_s, pause_ms, "int32_t", 1000.0, "s", "ms")
+    init_samples = _u16("init_samples", params.init_samples, int(params.init_samples), 1.0,
+                        "", "samples")
+    # the sampling time (uint32_t ms, compared as a signed ms count) reaches
+    # init_samples x sample_period plus one step
+    _fits("sample_period_s", params.sample_period_s, sample_ms, "int32_t", 1000.0,
+          f"s (with init_samples={init_samples}, dt_s={dt:g})", "ms",
+          high=(INT32_MAX - dt_ms) // init_samples)
     # the first iteration comes init_pause_s after the sampling step (Python: credit_s)
     first_credit_ms = period_ms - pause_ms if pause_ms > 0 else dt_ms
+    threshold = int(math.ceil(params.threshold_mm - 1e-9))
+    stop_band = int(math.ceil(params.stop_band * ESTIMATE_SCALE - 1e-9))
+    change = int(math.floor(params.change_threshold + 1e-9))
+    rise = int(math.floor(params.rise_tolerance * ESTIMATE_SCALE + 1e-9))
+    per_step = 1.0 / dt
     return {
         "DT_MS": dt_ms,
         "PERIOD_MS": period_ms,
         "SAMPLE_MS": sample_ms,
         "FIRST_CREDIT_MS": first_credit_ms,
-        "THRESHOLD_MM": int(math.ceil(params.threshold_mm - 1e-9)),
+        "THRESHOLD_MM": _fits("threshold_mm", params.threshold_mm, threshold, "uint16_t",
+                              1.0, "mm", "whole mm"),
         "DISTANCE_LAST": int(params.distance_rule == "last"),
-        "WALK_STEPS": _u16("walk_period_s", steps_of(params.walk_period_s, params.dt_s)),
+        "WALK_STEPS": _u16("walk_period_s", params.walk_period_s,
+                           steps_of(params.walk_period_s, dt), per_step),
         "INIT_SAMPLES": init_samples,
-        "CONSENSUS_ITERATIONS": _u16("consensus_iterations", int(params.consensus_iterations)),
+        "CONSENSUS_ITERATIONS": _u16("consensus_iterations", params.consensus_iterations,
+                                     int(params.consensus_iterations), 1.0, "", "iterations"),
         "WEIGHTS_FIRMWARE": int(params.weights == "firmware"),
-        "FMIX_ITERATIONS": _u16("firmware_mix_iterations", int(params.firmware_mix_iterations)),
+        "FMIX_ITERATIONS": _u16("firmware_mix_iterations", params.firmware_mix_iterations,
+                                int(params.firmware_mix_iterations), 1.0, "", "iterations"),
         "REENTRY_RESTARTS": int(bool(params.reentry_restarts)),
         "PHOTOTAXIS_PAUSES": int(bool(params.phototaxis_pauses)),
-        "STOP_BAND_Q": int(math.ceil(params.stop_band * ESTIMATE_SCALE - 1e-9)),
-        "CHANGE_T": int(math.floor(params.change_threshold + 1e-9)),
-        "RISE_Q": int(math.floor(params.rise_tolerance * ESTIMATE_SCALE + 1e-9)),
-        "TURN_STEPS": _u16("turn_s", cbpt.turn_steps),
-        "FORWARD_STEPS": _u16("forward_after_turn_s", cbpt.forward_after_turn_steps),
-        "DECISION_STEPS": _u16("decision_period_s", cbpt.decision_steps),
-        "STOP_STEPS": _u16("stop_hold_s", cbpt.stop_steps),
+        "STOP_BAND_Q": _fits("stop_band", params.stop_band, stop_band, "int16_t",
+                             ESTIMATE_SCALE, "sensor units", "light steps of 1/32"),
+        "CHANGE_T": _fits("change_threshold", params.change_threshold, change, "int16_t", 1.0,
+                          "sensor units", "sensor units"),
+        "RISE_Q": _fits("rise_tolerance", params.rise_tolerance, rise, "int32_t",
+                        ESTIMATE_SCALE, "sensor units", "light steps of 1/32"),
+        "TURN_STEPS": _u16("turn_s", cbpt.turn_s, cbpt.turn_steps, per_step),
+        "FORWARD_STEPS": _u16("forward_after_turn_s", cbpt.forward_after_turn_s,
+                              cbpt.forward_after_turn_steps, per_step),
+        "DECISION_STEPS": _u16("decision_period_s", cbpt.decision_period_s,
+                               cbpt.decision_steps, per_step),
+        "STOP_STEPS": _u16("stop_hold_s", cbpt.stop_hold_s, cbpt.stop_steps, per_step),
         "LOST_DECISIONS": _lost_decisions(cbpt),
         "UNCHANGED_RESETS": int(bool(params.unchanged_resets)),
         "P_RIGHT_U16": int(math.ceil(params.p_turn_right * DRAW_SCALE - 1e-9)),

@@ -16,25 +16,37 @@
     out/README.md        building, flashing, what the LED means
     out/export.json      what was exported (policy, contract, constants)
 
+The project is written as one unit: into a new temporary folder beside ``out``, which takes
+``out``'s place once every file is complete (nothing is ever written through a symlink; on
+an error ``out`` is as it was and the error names the file). ``out`` may be missing, an
+empty folder or an earlier export (a folder holding this tool's ``export.json``), which is
+replaced as a whole, with whatever was built or added in it; any other non-empty folder is
+refused unless ``force=True`` (``--force``), which replaces it as a whole too.
+
 Only the C templates of ``kilo_env/firmware/c`` are copied; kilolib itself is not part of
 the project (its licence does not allow it): the user points ``KILOLIB`` at their own.
 """
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 import shutil
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from kilo_env.atomic import _umask
 from kilo_env.firmware.contract import (
     Contract,
     paper_constants,
     robot_paper_params,
 )
 
-__all__ = ["C_DIR", "Project", "export_paper", "export_policy", "export_ppo", "paper_env"]
+__all__ = ["C_DIR", "EXPORT_MARKER", "Project", "check_out_dir", "export_paper", "export_policy",
+           "export_ppo", "is_earlier_export", "paper_env"]
 
 C_DIR = Path(__file__).resolve().parent / "c"
 """The C templates (package data)."""
@@ -104,21 +116,139 @@ def _config_header(contract: Contract, policy: str, constants: dict[str, int],
     return "\n".join(lines)
 
 
+EXPORT_MARKER = "export.json"
+"""The file that makes a folder an earlier export (this tool writes it last)."""
+
+
+def is_earlier_export(folder: Path) -> bool:
+    """Whether ``folder`` holds an ``export.json`` written by this tool: a regular file (not
+    a symlink) holding a JSON object with the keys every export writes."""
+    marker = folder / EXPORT_MARKER
+    if marker.is_symlink() or not marker.is_file():
+        return False
+    try:
+        meta = json.loads(marker.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(meta, dict) and {"policy_spec", "policy", "contract"} <= meta.keys()
+
+
+def check_out_dir(out: str | Path, force: bool = False) -> Path:
+    """Check that the project can go to ``out`` before any work: ``out`` is not a symlink, not
+    a file, and is missing, empty, an earlier export (:func:`is_earlier_export`) or
+    ``force`` is set. ValueError naming ``out`` otherwise. Returns ``out`` as a Path."""
+    out = Path(out)
+    if str(out).strip() == "" or out.name in ("", ".", ".."):
+        raise ValueError(f"--out must name a folder, got {str(out)!r}")
+    if out.is_symlink():
+        raise ValueError(f"--out {out} is a symlink: the export never writes through one; "
+                         "give the folder itself")
+    if not os.path.lexists(out):
+        return out
+    if not out.is_dir():
+        raise ValueError(f"--out {out} exists and is not a folder")
+    if force or is_earlier_export(out):
+        return out
+    entries = sorted(p.name for p in out.iterdir())
+    if entries:
+        shown = ", ".join(entries[:3]) + (", ..." if len(entries) > 3 else "")
+        raise ValueError(f"--out {out} is a non-empty folder that is not an earlier export "
+                         f"(it holds {shown}; no {EXPORT_MARKER} of kilo-env export): choose "
+                         "another folder, or pass --force to replace it with everything in it")
+    return out
+
+
+def _write_file(tmp: Path, out: Path, name: str, data: str | bytes) -> None:
+    """Write ``data`` to ``tmp/name`` (a new file in a new folder: no symlink can be on the
+    way) and flush it to disk; an OSError names ``out/name``, the file as the user knows it."""
+    path = tmp / name
+    try:
+        path.parent.mkdir(exist_ok=True)
+        raw = data.encode("utf-8") if isinstance(data, str) else data
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_NOFOLLOW, 0o666)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(raw)
+            fh.flush()
+            os.fsync(fh.fileno())
+    except OSError as err:
+        raise OSError(err.errno, f"cannot write the project ({err.strerror or err}); "
+                      "nothing was replaced", str(out / name)) from err
+
+
 def _write_project(out: Path, policy_src: str, config_h: str, extra: dict[str, str],
-                   meta: dict[str, Any]) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "shim").mkdir(exist_ok=True)
-    for name in (*COMMON_FILES, policy_src):
-        shutil.copyfile(C_DIR / name, out / name)
-    (out / "ke_config.h").write_text(config_h)
-    for name, text in extra.items():
-        (out / name).write_text(text)
+                   meta: dict[str, Any], force: bool = False) -> None:
+    """Write the project as one unit: every file into a new temporary folder beside ``out``,
+    which then takes the place of ``out`` (:func:`_swap_in`). ``out`` is checked by
+    :func:`check_out_dir`; on any error ``out`` is as it was and the temporary folder is
+    gone."""
+    out = check_out_dir(out, force)
+    files: dict[str, str | bytes] = {name: (C_DIR / name).read_bytes()
+                                     for name in (*COMMON_FILES, policy_src)}
+    files["ke_config.h"] = config_h
+    files.update(extra)
     template = (C_DIR / "Makefile.in").read_text()
-    (out / "Makefile").write_text(template.replace("@POLICY_SRC@", policy_src))
+    files["Makefile"] = template.replace("@POLICY_SRC@", policy_src)
     readme = (C_DIR / "README.md.in").read_text()
-    (out / "README.md").write_text(readme.replace("@POLICY@", meta["policy_spec"]).replace(
-        "@LED@", meta["led"]))
-    (out / "export.json").write_text(json.dumps(meta, indent=2, default=str) + "\n")
+    files["README.md"] = readme.replace("@POLICY@", meta["policy_spec"]).replace(
+        "@LED@", meta["led"])
+    files[EXPORT_MARKER] = json.dumps(meta, indent=2, default=str) + "\n"  # last: the marker
+    parent = out.absolute().parent
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=parent, prefix=f".{out.name[:100]}.", suffix=".export"))
+    try:
+        for name, data in files.items():
+            _write_file(tmp, out, name, data)
+        mode = 0o777 & ~_umask()
+        for folder in {tmp / Path(name).parent for name in files}:
+            os.chmod(folder, mode)
+        for name in files:
+            os.chmod(tmp / name, 0o666 & ~_umask())
+        _swap_in(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _swap_in(tmp: Path, out: Path) -> None:
+    """Put the complete folder ``tmp`` in the place of ``out``: a rename onto a missing or
+    empty ``out``; else ``out`` is renamed aside, ``tmp`` renamed into place and the old
+    folder removed (put back if the second rename fails)."""
+    _fsync_dir(tmp)
+    try:
+        os.rename(tmp, out)  # atomic when out is missing or an empty folder
+        _fsync_dir(out.absolute().parent)
+        return
+    except OSError as err:
+        if not out.is_dir() or out.is_symlink() or err.errno not in (
+                errno.ENOTEMPTY, errno.EEXIST):
+            raise OSError(err.errno, f"cannot put the project in place ({err.strerror})",
+                          str(out)) from err
+    old = Path(tempfile.mkdtemp(dir=out.absolute().parent, prefix=f".{out.name[:100]}.",
+                                suffix=".old"))
+    os.rmdir(old)
+    os.rename(out, old)
+    try:
+        os.rename(tmp, out)
+    except OSError as err:
+        os.rename(old, out)
+        raise OSError(err.errno, f"cannot put the project in place ({err.strerror}); the "
+                      "earlier one is kept", str(out)) from err
+    _fsync_dir(out.absolute().parent)
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Flush a folder's entries (the renames) to disk where the system allows it."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
 
 
 PAPER_LED = """| colour | phase |
@@ -139,11 +269,15 @@ MLP_LED = """| colour | signal sent |
 
 
 def export_paper(out: str | Path, params: Any = None, env: Any = None,
-                 ticks_per_step: int | None = None, **overrides: Any) -> Project:
+                 ticks_per_step: int | None = None, force: bool = False,
+                 **overrides: Any) -> Project:
     """Export the paper's controller (``params``: a PaperParams, default the env's
-    ``PaperParams.for_env(env, **overrides)``; ``env``: default ParallelEnv)."""
+    ``PaperParams.for_env(env, **overrides)``; ``env``: default ParallelEnv). ``out`` is
+    written as one unit (:func:`_write_project`); ``force``: also replace a non-empty folder
+    that is not an earlier export."""
     from kilo_env.baselines.paper import PaperParams
 
+    out = check_out_dir(out, force)
     env = paper_env() if env is None else env
     if params is None:
         params = PaperParams.for_env(env, **overrides)
@@ -155,26 +289,27 @@ def export_paper(out: str | Path, params: Any = None, env: Any = None,
         raise ValueError(f"params.r_comm_mm ({params.r_comm_mm}) differs from the env's "
                          f"({contract.r_comm_mm})")
     constants = paper_constants(params)
-    out = Path(out)
     meta = {"policy_spec": "paper", "policy": "paper", "params": vars(params),
             "contract": contract.config_header(), "constants": constants, "led": PAPER_LED}
     _write_project(out, "paper.c", _config_header(contract, "paper", constants,
                                                   _estimate_weights(env),
                                                   "Policy: the paper's controller."),
-                   {}, meta)
+                   {}, meta, force)
     return Project(out, "paper", contract, constants, params, robot_paper_params(params),
                    env=env)
 
 
 def export_ppo(out: str | Path, run: str | Path, env: Any = None,
-               ticks_per_step: int | None = None) -> Project:
+               ticks_per_step: int | None = None, force: bool = False) -> Project:
     """Export a trained SB3 PPO run (a run directory or model .zip); ``env``: default the
     run's last curriculum stage. ValueError, with nothing written, when the actor does not
-    fit the ATmega328P's flash or RAM (:func:`~kilo_env.firmware.build.check_network_fits`)."""
+    fit the ATmega328P's flash or RAM (:func:`~kilo_env.firmware.build.check_network_fits`).
+    ``out`` and ``force``: as for :func:`export_paper`."""
     from kilo_env.firmware.build import check_network_fits
     from kilo_env.firmware.qnet import QuantNet, actor_widths
     from kilo_env.training.policy import PPOPolicy, resolve_run_files
 
+    out = check_out_dir(out, force)
     _, _, config_path = resolve_run_files(run)
     if env is None:
         if config_path is None:
@@ -190,7 +325,6 @@ def export_ppo(out: str | Path, run: str | Path, env: Any = None,
     kw = {} if ticks_per_step is None else {"ticks_per_step": int(ticks_per_step)}
     contract = Contract.for_env(env, **kw)
     qnet = QuantNet.from_policy(policy, contract)
-    out = Path(out)
     cfg = policy.train_config
     meta = {"policy_spec": f"ppo:{run}", "policy": "ppo", "run": str(run),
             "widths": qnet.widths(), "parameters": qnet.n_params,
@@ -199,7 +333,7 @@ def export_ppo(out: str | Path, run: str | Path, env: Any = None,
             "contract": contract.config_header(), "led": MLP_LED}
     _write_project(out, "mlp.c", _config_header(contract, "ppo", {}, _estimate_weights(env),
                                                 f"Policy: ppo:{run}."),
-                   {"ke_weights.h": qnet.weights_header()}, meta)
+                   {"ke_weights.h": qnet.weights_header()}, meta, force)
     return Project(out, "ppo", contract, qnet=qnet, ppo_policy=policy, env=env)
 
 

@@ -177,3 +177,34 @@ def test_a_slot_the_firmware_does_not_build_is_refused(monkeypatch):
     monkeypatch.setattr(contract, "OWN_SLOTS", (*observation.OWN_SLOTS, extra))
     with pytest.raises(ValueError, match="implement the others"):
         Contract(ObservationLayout(4, 8))
+
+
+@pytest.mark.parametrize("overrides, name, allowed", [
+    ({"threshold_mm": 1e9}, "threshold_mm", "0 to 65535 mm"),
+    ({"stop_band": 1e9}, "stop_band", "0 to 1023.97 sensor units"),
+    ({"change_threshold": 1e9}, "change_threshold", "0 to 32767 sensor units"),
+    ({"rise_tolerance": 1e12}, "rise_tolerance", "sensor units"),
+    ({"consensus_period_s": 1e9}, "consensus_period_s", " s"),
+    ({"init_pause_s": 1e9}, "init_pause_s", " s"),
+    ({"sample_period_s": 1e12}, "sample_period_s", "s (with init_samples=20"),
+    ({"init_samples": 100_000}, "init_samples", "0 to 65535"),
+    ({"turn_s": 1e6}, "turn_s", "0 to 65535 s"),
+])
+def test_paper_constants_name_the_value_and_the_range_the_c_type_allows(overrides, name,
+                                                                       allowed):
+    """Issue 19: a value is checked against the C type it lands in (the distance threshold
+    against the uint16_t distance, the stop band against the int16_t light term, the times
+    in ms against the int32_t clocks); the one-line error names the parameter, its value
+    and the allowed range."""
+    with pytest.raises(ValueError) as err:
+        paper_constants(PaperParams(**overrides))
+    text = str(err.value)
+    assert "\n" not in text
+    assert text.startswith(f"{name}={overrides[name]!r} does not fit the robot")
+    assert f"allowed {name}: " in text and allowed in text
+
+
+def test_paper_constants_at_the_edge_of_the_c_types():
+    c = paper_constants(PaperParams(threshold_mm=65535, stop_band=1023.96875,
+                                    change_threshold=32767))
+    assert (c["THRESHOLD_MM"], c["STOP_BAND_Q"], c["CHANGE_T"]) == (65535, 32767, 32767)

@@ -111,3 +111,133 @@ def test_cli_replay_needs_check(tmp_path):
     with pytest.raises(ValueError, match="--replay must be >= 0"):
         run_export(_parse(["export", "--policy", "paper", "--out", str(tmp_path / "p"),
                            "--check", "--replay", "-1"]))
+
+
+# ---------------------------------------------------------------------- one unit (issue 19)
+def _tree(folder):
+    """Every file under ``folder`` (relative path -> bytes; symlinks as their target)."""
+    out = {}
+    for path in sorted(folder.rglob("*")):
+        rel = str(path.relative_to(folder))
+        if path.is_symlink():
+            out[rel] = ("symlink", str(path.readlink()))
+        elif path.is_file():
+            out[rel] = path.read_bytes()
+    return out
+
+
+def _export(out, *extra):
+    return run_export(_parse(["export", "--policy", "paper", "--out", str(out), *extra]))
+
+
+def test_export_refuses_a_folder_that_is_not_an_earlier_export(tmp_path):
+    """A folder of the user's (their own Makefile and README) is never written over, and
+    nothing is written beside it; ``--force`` replaces it."""
+    out = tmp_path / "mine"
+    out.mkdir()
+    (out / "Makefile").write_text("my build\n")
+    (out / "README.md").write_text("my notes\n")
+    before = _tree(out)
+    with pytest.raises(ValueError, match=r"not an earlier export .*--force") as err:
+        _export(out)
+    assert "\n" not in str(err.value) and str(out) in str(err.value)
+    assert _tree(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["mine"]  # no temporary left
+    # an export.json that is not this tool's does not make it an export
+    (out / "export.json").write_text('{"something": "else"}\n')
+    with pytest.raises(ValueError, match="not an earlier export"):
+        _export(out)
+    assert _export(out, "--force") == 0
+    assert (out / "paper.c").is_file() and "my notes" not in (out / "README.md").read_text()
+    assert not (out / "Makefile").read_text().startswith("my build")
+
+
+def test_export_replaces_an_earlier_export_as_a_whole(tmp_path):
+    """Re-exporting into the same folder works (an empty folder, then an earlier export):
+    the new constants are in, what the earlier project had and this one has not is gone."""
+    out = tmp_path / "fw"
+    out.mkdir()  # an empty folder is fine
+    assert _export(out, "--set", "threshold_mm=55") == 0
+    (out / "ke_weights.h").write_text("/* a stale header of an earlier ppo export */\n")
+    (out / "build").mkdir()
+    (out / "build" / "replay_host").write_bytes(b"old binary")
+    assert _export(out, "--set", "threshold_mm=42") == 0
+    assert "#define KE_PAPER_THRESHOLD_MM 42" in (out / "ke_config.h").read_text()
+    assert not (out / "ke_weights.h").exists() and not (out / "build").exists()
+    assert json.loads((out / "export.json").read_text())["constants"]["THRESHOLD_MM"] == 42
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fw"]
+
+
+def test_export_never_writes_through_a_symlink(tmp_path):
+    """``DIR/main.c -> notes.txt`` in an earlier export: the re-export replaces the link
+    with the C file and leaves ``notes.txt`` alone; ``--out`` itself a symlink is refused."""
+    out = tmp_path / "fw"
+    assert _export(out) == 0
+    notes = tmp_path / "notes.txt"
+    notes.write_text("my notes\n")
+    (out / "main.c").unlink()
+    (out / "main.c").symlink_to(notes)
+    (out / "shim").rename(tmp_path / "real_shim")
+    (out / "shim").symlink_to(tmp_path / "real_shim", target_is_directory=True)
+    (tmp_path / "real_shim" / "kilolib.h").write_text("mine\n")
+    shim_before = _tree(tmp_path / "real_shim")
+    assert _export(out) == 0
+    assert notes.read_text() == "my notes\n"
+    assert not (out / "main.c").is_symlink() and "kilolib" in (out / "main.c").read_text()
+    assert not (out / "shim").is_symlink() and _tree(tmp_path / "real_shim") == shim_before
+    link = tmp_path / "link"
+    link.symlink_to(out, target_is_directory=True)
+    with pytest.raises(ValueError, match="symlink"):
+        _export(link)
+
+
+def test_export_failing_mid_write_keeps_the_previous_project(tmp_path):
+    """A write that fails half-way (a real EFBIG: the file-size limit of the process, as a
+    full disk would) leaves the earlier export byte for byte as it was, no temporary folder
+    behind, and an error that names the file."""
+    import os
+    import sys
+    import textwrap
+
+    out = tmp_path / "fw"
+    assert _export(out, "--set", "threshold_mm=55") == 0
+    before = _tree(out)
+    limit = 8192  # paper.c (about 10 kB) cannot be written; the files before it can
+    assert (out / "paper.c").stat().st_size > limit > (out / "main.c").stat().st_size
+    code = textwrap.dedent(f"""
+        import resource, signal, sys
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, ({limit}, resource.RLIM_INFINITY))
+        from kilo_env.cli import main
+        main(["export", "--policy", "paper", "--out", {str(out)!r},
+              "--set", "threshold_mm=42"])
+        """)
+    env = dict(os.environ, KILO_ENV_BACKEND="numpy", PYTHONDONTWRITEBYTECODE="1")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(out / "paper.c") in lines[0], proc.stderr
+    assert _tree(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fw"]
+
+
+def test_set_unknown_parameter_is_one_line_listing_the_allowed(tmp_path, env):
+    from kilo_env.baselines.paper import PaperParams
+
+    with pytest.raises(ValueError) as err:
+        _export(tmp_path / "p", "--set", "nosuchparam=1")
+    text = str(err.value)
+    assert "\n" not in text and "nosuchparam" in text
+    assert "allowed: variant, threshold_mm" in text and "dispersion_only" in text
+    with pytest.raises(ValueError, match="env"):  # not taken for export_paper's own keyword
+        _export(tmp_path / "p", "--set", "env=1")
+    assert not (tmp_path / "p").exists()
+    with pytest.raises(ValueError, match="not a PaperParams field: nosuchparam; allowed"):
+        PaperParams.for_env(env, nosuchparam=1)
+
+
+def test_set_out_of_range_is_refused_before_anything_is_written(tmp_path):
+    with pytest.raises(ValueError, match=r"threshold_mm=1000000000.0 .*uint16_t.*allowed"):
+        _export(tmp_path / "p", "--set", "threshold_mm=1e9")
+    assert not (tmp_path / "p").exists()
