@@ -233,7 +233,9 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
         "(paper, train, test); one table per metric, DIR/suite_NAME.json and "
         "DIR/suite_NAME.png.")
     parser.add_argument("--ppo", action="append", default=[], metavar="PATH",
-                        help="a trained run directory or model.zip (repeatable)")
+                        help="a trained run directory or model.zip (repeatable); its row is "
+                        "ppo(NAME), NAME the last part of PATH, or as many last parts as "
+                        "tell two paths apart (ppo(a/run), ppo(b/run))")
     parser.add_argument("--robots", type=positive_int, default=None, help="default 40")
     parser.add_argument("--field", choices=FIELD_CHOICES, default="radial", help="default radial")
     parser.add_argument("--episodes", type=positive_int, default=None,
@@ -364,7 +366,9 @@ def add_protocol_arguments(subparsers: Any) -> argparse.ArgumentParser:
                     "individual:t_sw=80 (repeatable; default paper and paper:variant=text)")
     ev.add_argument("--ppo", action="append", default=[], metavar="DIR",
                     help="a PPO model: a folder of seed runs DIR/seed<S> (one policy, its "
-                    "seeds as runs), a run directory or a model .zip (repeatable)")
+                    "seeds as runs), a run directory or a model .zip (repeatable); labelled "
+                    "as in compare: ppo(NAME), with as many last parts of the path as tell "
+                    "two apart")
     ev.add_argument("--reference", default="paper", metavar="LABEL",
                     help="the policy the probability of improvement is against (default "
                     "paper, the firmware variant; added if not given)")
@@ -448,7 +452,10 @@ def _protocol_evaluate(args: argparse.Namespace) -> int:
     names = parse_suite_names(args.suite or ["test"])
     texts = args.policy if args.policy is not None else ["paper", "paper:variant=text"]
     policies = [parse_policy(t) for t in texts]
-    policies += [ppo_runs(p) for p in args.ppo]
+    from kilo_env.training.compare import ppo_labels
+
+    policies += [ppo_runs(p, label) for p, label in zip(args.ppo, ppo_labels(args.ppo),
+                                                         strict=True)]
     labels = [p.label for p in policies]
     if len(set(labels)) != len(labels):
         raise ValueError(f"each policy may be given once, got {labels}")

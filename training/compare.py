@@ -75,10 +75,36 @@ def default_entries(t_sw: int = 80, ppo: Sequence[str] = ()) -> list[Entry]:
         Entry("diffusion", lambda env: make_policy("diffusion", env=env)),
         Entry("random", lambda env: make_policy("random", env=env)),
     ]
-    for path in ppo:
-        label = f"ppo({Path(path).name or path})"
+    for label, path in zip(ppo_labels(ppo), ppo, strict=True):
         entries.append(Entry(label, lambda env, p=path: make_policy(f"ppo:{p}", env=env)))
     return entries
+
+
+def ppo_labels(paths: Sequence[str | os.PathLike]) -> list[str]:
+    """One distinct row label per PPO path: ``ppo(NAME)``, NAME the last part of the path,
+    or as many of its last parts as tell it from the other paths (``/a/run`` and ``/b/run``
+    are ``ppo(a/run)`` and ``ppo(b/run)``). ValueError naming a path given twice (the same
+    folder or file, however written)."""
+    seen: dict[Path, str] = {}
+    for p in paths:
+        key = Path(p).resolve()
+        if key in seen:
+            raise ValueError(f"--ppo {p}: the same model as --ppo {seen[key]} (give each "
+                             "model once)")
+        seen[key] = str(p)
+    parts = [Path(os.path.abspath(p)).parts for p in paths]
+
+    def tail(ps: tuple[str, ...], k: int) -> tuple[str, ...]:
+        return ps[max(len(ps) - k, 0):]
+
+    labels = []
+    for i, ps in enumerate(parts):
+        k = 1
+        while k < len(ps) and any(tail(other, k) == tail(ps, k)
+                                  for j, other in enumerate(parts) if j != i):
+            k += 1
+        labels.append(f"ppo({Path(*tail(ps, k))})")
+    return labels
 
 
 def run_compare(entries: Sequence[Entry], env_kwargs: dict[str, Any], episodes: int, seed: int,
@@ -203,8 +229,8 @@ def suite_policies(t_sw: int = 80, ppo: Sequence[str] = ()) -> list[PolicySpec]:
              PolicySpec("paper(text)", "paper", {"variant": "text"}),
              PolicySpec(f"individual(t_sw={t_sw})", "individual", {"t_sw": int(t_sw)}),
              PolicySpec("diffusion", "diffusion"), PolicySpec("random", "random")]
-    for path in ppo:
-        specs.append(PolicySpec(f"ppo({Path(path).name or path})", f"ppo:{path}"))
+    for label, path in zip(ppo_labels(ppo), ppo, strict=True):
+        specs.append(PolicySpec(label, f"ppo:{path}"))
     return specs
 
 
@@ -223,7 +249,8 @@ def run_suite_compare(suites: Sequence[str], t_sw: int = 80, ppo: Sequence[str] 
                          progress=progress)
     for by_policy in results.values():
         write_suite_outputs(by_policy, out_dir)
-    runs = {f"ppo({Path(p).name or p})": Path(p) for p in ppo if Path(p).is_dir()}
+    runs = {label: Path(p) for label, p in zip(ppo_labels(ppo), ppo, strict=True)
+            if Path(p).is_dir()}
     if runs:
         plot_training_curves(runs, Path(out_dir) / "training_curves.png")
     return results

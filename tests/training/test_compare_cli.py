@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import json
 
+import pytest
+
 from kilo_env.training.cli import add_compare_arguments, run_compare
 from kilo_env.training.train import train
 from tests.training.conftest import tiny_config
@@ -29,3 +31,32 @@ def test_compare_writes_table_json_and_plot(tmp_path, capsys):
     assert (out / "ppo_run" / "summary.json").is_file()
     assert "E_A info" in capsys.readouterr().out
     assert not list(out.rglob("*.tmp*"))
+
+
+def test_compare_two_runs_of_the_same_name_get_two_rows(tmp_path):
+    """Issue 19: ``--ppo /a/run --ppo /b/run`` gave one ``ppo(run)`` row (b's). Each path
+    now has its own row, named by as many parts of its path as tell them apart, and its own
+    harness folder; the same model given twice is a clear error."""
+    from kilo_env.training.compare import ppo_labels
+
+    a, b = tmp_path / "a" / "run", tmp_path / "b" / "run"
+    train(tiny_config(seed=0), a, progress=False, tensorboard=False)
+    train(tiny_config(seed=1), b, progress=False, tensorboard=False)
+    out = tmp_path / "cmp"
+    args = add_compare_arguments(argparse.ArgumentParser()).parse_args(
+        ["--robots", "6", "--max-cycles", "6", "--episodes", "1", "--record-every", "3",
+         "--ppo", str(a), "--ppo", str(b), "--out", str(out), "--no-progress"])
+    assert run_compare(args) == 0
+    data = json.loads((out / "compare.json").read_text())
+    assert {"ppo(a/run)", "ppo(b/run)"} <= set(data["final"]) and len(data["final"]) == 7
+    table = (out / "compare.md").read_text()
+    assert "| ppo(a/run)" in table and "| ppo(b/run)" in table
+    assert (out / "ppo_a_run" / "summary.json").is_file()
+    assert (out / "ppo_b_run" / "summary.json").is_file()
+    # a path unlike the others keeps its short name; deeper paths take what they need
+    assert ppo_labels(["/x/a/run", "/y/a/run", "/z/b/run2"]) == [
+        "ppo(x/a/run)", "ppo(y/a/run)", "ppo(run2)"]
+    assert ppo_labels([str(a / "model.zip"), str(b / "model.zip")]) == [
+        "ppo(a/run/model.zip)", "ppo(b/run/model.zip)"]
+    with pytest.raises(ValueError, match="the same model as --ppo"):
+        ppo_labels([str(a), str(tmp_path / "a" / ".." / "a" / "run")])
