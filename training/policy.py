@@ -78,6 +78,13 @@ class SavedPolicy:
     """Shared by the policies that load a trained model from a run directory."""
 
     @classmethod
+    def loaded_files(cls, path: str | os.PathLike) -> list[Path]:
+        """Every file the policy at ``path`` reads (a missing optional one where it would be
+        read), for cache keys (:func:`kilo_env.baselines.experiments.sweep.policy_fingerprint`);
+        ValueError when there is no model at ``path``."""
+        raise NotImplementedError
+
+    @classmethod
     def for_env(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any):
         """A policy for ``env`` (a kilo_env ParallelEnv; None: no layout/horizon checks)."""
         if env is not None:
@@ -117,6 +124,15 @@ class PPOPolicy(SavedPolicy):
             small batch more threads only add contention (7x slower on 2 busy cores); None
             leaves it alone.
     """
+
+    @classmethod
+    def loaded_files(cls, path: str | os.PathLike) -> list[Path]:
+        """The model ``.zip``, the VecNormalize ``.pkl`` beside it and the ``config.json``
+        it is read with (both places one is looked for, if there is none)."""
+        model, _, config = resolve_run_files(path)
+        configs = [config] if config is not None else [model.parent / CONFIG_FILE,
+                                                       model.parent.parent / CONFIG_FILE]
+        return [model, normalize_path_of(model), *configs]
 
     def __init__(self, path: str | os.PathLike, layout: ObservationLayout | None = None,
                  horizon_s: float | None = None, deterministic: bool | None = None,

@@ -69,6 +69,18 @@ class RLlibPolicy(SavedPolicy):
             small); None leaves it alone.
     """
 
+    @classmethod
+    def loaded_files(cls, path: str | os.PathLike) -> list[Path]:
+        """Every file of the checkpoint folder (hidden ones left out) and the ``config.json``
+        it is read with (both places one is looked for, if there is none)."""
+        from kilo_env.training.checkpoint import CONFIG_FILE
+
+        ckpt, config = resolve_rllib_checkpoint(path)
+        files = sorted(p for p in ckpt.rglob("*") if p.is_file() and not any(
+            part.startswith(".") for part in p.relative_to(ckpt).parts))
+        return files + ([config] if config is not None else
+                        [ckpt.parent / CONFIG_FILE, ckpt.parent.parent / CONFIG_FILE])
+
     def __init__(self, path: str | os.PathLike, layout: ObservationLayout | None = None,
                  horizon_s: float | None = None, deterministic: bool = True,
                  torch_threads: int | None = 1):

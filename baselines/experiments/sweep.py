@@ -127,8 +127,8 @@ class EpisodeTask:
     record_every: int = 1
     """Keep the metrics of every this many steps (and of the last step)."""
     policy_fingerprint: str = ""
-    """Sizes and times of a trained model's files (:func:`policy_fingerprint`), so that a
-    cached episode of an older model is never reused."""
+    """A hash of every file a trained policy loads (:func:`policy_fingerprint`), so that a
+    cached episode of another model, or of other statistics beside it, is never reused."""
     phases: bool = False
     """Add the paper's controller's phase counts (``n_dispersing``, ...) to every row."""
     radial: bool = False
@@ -226,23 +226,65 @@ def run_task(task: EpisodeTask) -> EpisodeResult:
 
 
 def policy_fingerprint(spec: str) -> str:
-    """For ``ppo:PATH`` / ``rllib:PATH``: a hash of the names, sizes and modification times of
-    the files at PATH (a folder: every file below it, hidden ones left out); ``""`` for
-    scripted policies or a missing path."""
+    """For ``KIND:PATH`` policies (``ppo:``, ``rllib:``): a hash of the content of every file
+    the policy loads, as its kind lists them (``loaded_files(PATH)`` of the factory's class:
+    for ``ppo:`` the model ``.zip``, the VecNormalize ``.pkl`` beside it and ``config.json``;
+    a missing one counts as missing). A kind that does not list them: the names, sizes and
+    modification times of the files at PATH (a folder: every file below it, hidden ones left
+    out). ``""`` for scripted policies or a missing path."""
     if ":" not in spec:
         return ""
-    path = Path(spec.split(":", 1)[1])
+    kind, _, arg = spec.partition(":")
+    path = Path(arg)
     if not path.exists():
         return ""
+    digest = hashlib.sha256()
+    files = _loaded_files(kind, arg)
+    if files is not None:
+        for p in files:
+            digest.update(f"{p}:".encode())
+            digest.update(_content_hash(p).encode() + b";")
+        return digest.hexdigest()[:16]
     files = [path] if path.is_file() else sorted(
         p for p in path.rglob("*")
         if p.is_file() and not any(part.startswith(".") for part in p.relative_to(path).parts))
-    digest = hashlib.sha256()
     for p in files:
         st = p.stat()
         digest.update(f"{p.relative_to(path) if p != path else p.name}:{st.st_size}:"
                       f"{st.st_mtime_ns};".encode())
     return digest.hexdigest()[:16]
+
+
+def _loaded_files(kind: str, arg: str) -> list[Path] | None:
+    """The files the policy ``KIND:ARG`` loads (its factory's ``loaded_files``, or that of
+    the class the factory is a method of), or None when the kind does not say (or cannot
+    load: an extra missing, no model at ``arg``)."""
+    from kilo_env.baselines.policy import policy_kind
+
+    try:
+        factory = policy_kind(kind)
+    except ValueError:
+        return None
+    lister = getattr(factory, "loaded_files", None) or getattr(
+        getattr(factory, "__self__", None), "loaded_files", None)
+    if lister is None:
+        return None
+    try:
+        return [Path(p) for p in lister(arg)]
+    except (ValueError, NotImplementedError):
+        return None
+
+
+def _content_hash(path: Path) -> str:
+    """sha256 of a file's bytes; ``"missing"`` when there is no file."""
+    digest = hashlib.sha256()
+    try:
+        with open(path, "rb") as fh:
+            for chunk in iter(lambda: fh.read(1 << 20), b""):
+                digest.update(chunk)
+    except (FileNotFoundError, NotADirectoryError, IsADirectoryError):
+        return "missing"
+    return digest.hexdigest()
 
 
 def default_workers() -> int:

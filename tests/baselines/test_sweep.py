@@ -263,3 +263,46 @@ def test_interrupted_figures_continue_where_they_stopped(tmp_path, monkeypatch, 
     assert len(calls) == len(ex.fig3_plan(ex.ExperimentRunner(0), (6, 10), 1, 30)) - 2
     for csv_file in ref.glob("*.csv"):
         assert (out / csv_file.name).read_bytes() == csv_file.read_bytes(), csv_file.name
+
+
+def test_the_cache_key_covers_every_file_a_ppo_policy_loads(tmp_path):
+    """Issue 19: the key of ``ppo:RUN/model.zip`` covered model.zip only, so after the
+    VecNormalize statistics beside it were swapped a rerun on the same cache reported the old
+    model's numbers. The key now hashes the content of every file the policy loads (model,
+    statistics, config): a swap is seen even with the size and time kept."""
+    import os
+    import shutil
+
+    pytest.importorskip("stable_baselines3")
+    from kilo_env.training.train import train
+    from tests.training.conftest import tiny_config
+
+    a, b = tmp_path / "a", tmp_path / "b"
+    train(tiny_config(seed=0), a, progress=False, tensorboard=False)
+    train(tiny_config(seed=1), b, progress=False, tensorboard=False)
+    spec = f"ppo:{a / 'model.zip'}"
+    env = {"n_robots": 6, "max_cycles": 16}
+    cache = tmp_path / "cache"
+
+    def run(cache_dir):
+        return evaluate(spec, None, env, episodes=2, seed=3, progress=False, workers=1,
+                        cache_dir=cache_dir).finals
+
+    key = policy_fingerprint(spec)
+    before = run(cache)
+    norm = a / "vecnormalize.pkl"
+    st = norm.stat()
+    assert (b / "vecnormalize.pkl").stat().st_size == st.st_size  # same size: only content
+    shutil.copyfile(b / "vecnormalize.pkl", norm)
+    os.utime(norm, ns=(st.st_atime_ns, st.st_mtime_ns))
+    assert policy_fingerprint(spec) != key
+    fresh = run(None)
+    assert fresh != before  # the statistics matter to this model
+    assert run(cache) == fresh
+    # the config it is read with counts too; a file it does not read does not
+    key = policy_fingerprint(spec)
+    (a / "tb").mkdir(exist_ok=True)
+    (a / "tb" / "notes.txt").write_text("not read by the policy\n")
+    assert policy_fingerprint(spec) == key
+    (a / "config.json").write_text((a / "config.json").read_text() + "\n")
+    assert policy_fingerprint(spec) != key
