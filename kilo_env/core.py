@@ -29,6 +29,9 @@ matches numpy's, as on the machines tested).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
+
 import numpy as np
 
 from kilo_env import backend as _backend
@@ -143,6 +146,7 @@ class SwarmSim:
         self._contact_stats = np.zeros(len(CONTACT_STATS), dtype=np.int64)
         self._true_light = np.zeros((b, n))  # the noise-free field of the last light reading
         self._all_swarms = np.arange(b)
+        self._in_atomic = False
 
     # ------------------------------------------------------------------ time
     @property
@@ -306,8 +310,63 @@ class SwarmSim:
     def step(self, actions: np.ndarray, *, validated: bool = False) -> None:
         """Advance every swarm one control step. ``actions``: ``(B, N, 3)`` integers
         (motion, update, signal), validated by :meth:`check_actions` before any state changes
-        unless ``validated`` (its result already)."""
+        unless ``validated`` (its result already).
+
+        The step is atomic (:meth:`atomic`) when a swarm has a field that can fail (a
+        callable or a Field class of the user's, evaluated at the robots' new positions): if
+        it raises, every swarm is left exactly as before the step -- positions, estimates,
+        time, the generator's state -- so the same step can be retried, and a ValueError
+        names the control step and robot time at which the field was evaluated."""
         a = actions if validated else self.check_actions(actions)
+        with self.atomic():
+            self._advance(a)
+
+    # every array a step changes (in place or by a new array), restored by atomic()
+    _STEP_ARRAYS = ("pos", "heading", "leg_noise", "estimate", "sample_count", "signal",
+                    "light", "light_prev", "last_action", "steps", "heard_count",
+                    "heard_sum", "nb_mask", "nb_dist_mm", "nb_estimate", "nb_signal",
+                    "tx_wait", "_links_pos", "_true_light")
+
+    @contextmanager
+    def atomic(self) -> Iterator[None]:
+        """A block after which the simulation has either done all of it or none of it: on
+        an exception, every state array, the inbox, the links and the generator's state are
+        put back as they were at its start (the same array objects, their old values), and
+        a ValueError gains the control step and time it happened at. Nested blocks act as
+        one (the outermost restores); :meth:`step` runs in one, and ``Task.step`` runs its
+        step and the ground truth of the new state in one. Only a field can fail in a step,
+        and kilo_env's own fields cannot (``FieldBatch.can_fail``): with those the block
+        saves nothing (a step's 14 us at 10 robots, ~5 %, not spent)."""
+        if self._in_atomic or not self.fields.can_fail:
+            yield
+            return
+        saved = [(name, getattr(self, name)) for name in self._STEP_ARRAYS]
+        copies = [arr.copy() for _, arr in saved]
+        box = self.inbox
+        box_copies = [part.copy() for part in box]
+        refs = (self.links, self._contact_stats)
+        rng_state = self.rng.bit_generator.state
+        steps = self.steps.copy()
+        self._in_atomic = True
+        try:
+            yield
+        except BaseException as err:
+            for (name, arr), old in zip(saved, copies, strict=True):
+                np.copyto(arr, old)
+                setattr(self, name, arr)
+            for part, old in zip(box, box_copies, strict=True):
+                np.copyto(part, old)
+            self.inbox = box
+            self.links, self._contact_stats = refs
+            self.rng.bit_generator.state = rng_state
+            if isinstance(err, ValueError) and not getattr(err, "_kilo_step_context", False):
+                raise _in_step(err, steps + 1, self.config.dt_s) from err
+            raise
+        finally:
+            self._in_atomic = False
+
+    def _advance(self, a: np.ndarray) -> None:
+        """The body of :meth:`step` (``a`` checked)."""
         unoise, lnoise = self._draw_step_noise()
         links = None
         if self.backend == "numba":
@@ -496,6 +555,18 @@ class SwarmSim:
         lo, hi = swarm * self.n_robots, (swarm + 1) * self.n_robots
         keep = (links.i >= lo) & (links.i < hi)
         return links.i[keep] - lo, links.j[keep] - lo
+
+
+def _in_step(err: ValueError, steps: np.ndarray, dt_s: float) -> ValueError:
+    """``err`` with the control step(s) ``steps`` ``(B,)`` (counted from 1 after a reset)
+    and their times appended, saying the step was not taken."""
+    lo, hi = int(steps.min()), int(steps.max())
+    where = (f"control step {lo} (t = {lo * dt_s:g} s)" if lo == hi else
+             f"control steps {lo}..{hi} of the swarms (t = {lo * dt_s:g}..{hi * dt_s:g} s)")
+    out = ValueError(f"{err} [in {where}; the step was not taken: every swarm is as before "
+                     "it]")
+    out._kilo_step_context = True  # type: ignore[attr-defined]
+    return out
 
 
 def _message_ends(links: Pairs) -> tuple[np.ndarray, np.ndarray]:

@@ -128,9 +128,11 @@ class Task:
     def step(self, actions: np.ndarray, *, validated: bool = False) -> StepResult:
         """Advance every swarm one control step. ``actions``: ``(B, N, 3)`` integers (motion,
         update, signal), checked unless ``validated`` (from :meth:`check_actions`)."""
-        self.sim.step(actions, validated=validated)
-        truth = self.sim.ground_truth()
-        shares = reward_shares(self.sim, REWARD_TERMS, truth)
+        a = actions if validated else self.sim.check_actions(actions)
+        with self.sim.atomic():  # a field that fails in the step or its truth: no step
+            self.sim.step(a, validated=True)
+            truth = self.sim.ground_truth()
+            shares = reward_shares(self.sim, REWARD_TERMS, truth)
         self.last_shares = shares
         per_robot = combine(shares, self.weights)
         swarm_reward = per_robot.sum(axis=1)

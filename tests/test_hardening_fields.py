@@ -314,3 +314,68 @@ def test_built_in_presets_and_held_out_fields_pass_the_check():
         check_field(make_field(name))
     for held in held_out_fields():
         check_field(held.field)
+
+
+# --------------------------------------------------------------------------- a failing step
+class _Switch:
+    """A field function that raises while ``fail`` is set (``where="robots"``: at the
+    robots' positions; ``"roi"``: only on the ROI quadrature grid, i.e. in the ground truth
+    of a time-varying field)."""
+
+    def __init__(self, time_varying: bool, where: str = "robots"):
+        self.fail, self.time_varying, self.where = False, time_varying, where
+
+    def __call__(self, p, t=0.0):
+        grid = p.size > 10_000
+        if self.fail and (self.where == "robots") != grid:
+            raise RuntimeError("sensor model exploded")
+        return 500.0 - 900.0 * np.hypot(p[..., 0], p[..., 1]) + 0.01 * t
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize(("time_varying", "where"), [(False, "robots"), (True, "robots"),
+                                                     (True, "roi")])
+def test_a_field_that_raises_mid_step_leaves_the_env_where_it_was(backend, time_varying, where):
+    """Issue 19: the env had already moved (positions, estimates, time) when the field raised
+    at the new positions, so a retry diverged; and the error said t = 0 s at step 9. Now the
+    step is all or nothing: after the error the env is as before it, retrying gives exactly
+    the uninterrupted run, and the error names the true step and time."""
+    actions = [np.random.default_rng(k).integers(0, [4, 6, 4], size=(6, 3)) for k in range(12)]
+
+    def make(fn):
+        field = CallableField(fn, time_varying=time_varying)
+        env = kilo_env.parallel_env(n_robots=6, field=field, max_cycles=50)
+        env.reset(seed=3)
+        return env
+
+    def act(env, k):
+        return dict(zip(env.agents, actions[k], strict=True))
+
+    with kb.use_backend(backend):
+        switch = _Switch(time_varying, where)
+        env, ref = make(switch), make(_Switch(time_varying))
+        for k in range(8):
+            env.step(act(env, k))
+            ref.step(act(ref, k))
+        before = (env.positions, env.headings, env.estimates, env.sim.steps.copy(),
+                  env.sim.light.copy(), env.sim.rng.bit_generator.state)
+        switch.fail = True
+        with pytest.raises(ValueError) as err:
+            env.step(act(env, 8))
+        text = str(err.value)
+        assert "sensor model exploded" in text and "control step 9 (t = 9 s)" in text
+        assert "t = 0 s" not in text and "\n" not in text
+        after = (env.positions, env.headings, env.estimates, env.sim.steps,
+                 env.sim.light, env.sim.rng.bit_generator.state)
+        for x, y in zip(before[:5], after[:5], strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert before[5] == after[5]
+        switch.fail = False
+        for k in range(8, 12):
+            obs, rew, *_ = env.step(act(env, k))
+            obs_ref, rew_ref, *_ = ref.step(act(ref, k))
+            assert rew == rew_ref
+            for agent in obs:
+                np.testing.assert_array_equal(obs[agent], obs_ref[agent])
+        np.testing.assert_array_equal(env.positions, ref.positions)
+        np.testing.assert_array_equal(env.estimates, ref.estimates)

@@ -377,11 +377,13 @@ class CallableField(Field):
         try:
             out = self.fn(points, t_s) if self.time_varying else self.fn(points)
         except Exception as err:  # a user function: say which field failed, and where
+            when = f", t = {t_s:g} s" if self.time_varying else ""  # a static one has no t
             raise ValueError(
                 f"{self.label}: its function raised {type(err).__name__}: {err} (points of "
-                f"shape {np.shape(points)}, t = {t_s:g} s)"
+                f"shape {np.shape(points)}{when})"
             ) from err
-        return np.clip(_checked_values(self.label, out, points, t_s), 0.0, LIGHT_MAX)
+        return np.clip(_checked_values(self.label, out, points,
+                                       t_s if self.time_varying else None), 0.0, LIGHT_MAX)
 
 
 @dataclass(frozen=True, eq=False)
@@ -546,10 +548,11 @@ def _probe_grid() -> np.ndarray:
     return grid
 
 
-def _checked_values(label: str, out: object, points: np.ndarray, t_s: float,
+def _checked_values(label: str, out: object, points: np.ndarray, t_s: float | None,
                     where: str = "") -> np.ndarray:
     """``out`` (a field's values at ``points``) as float64, or ValueError naming ``label``:
-    real numbers, of shape ``points.shape[:-1]``, finite."""
+    real numbers, of shape ``points.shape[:-1]``, finite (``t_s`` None: a static field, no
+    time named)."""
     arr = np.asarray(out)
     expected = np.shape(points)[:-1]
     if arr.dtype.kind not in "iuf":
@@ -565,7 +568,8 @@ def _checked_values(label: str, out: object, points: np.ndarray, t_s: float,
         x, y = np.asarray(points, dtype=np.float64)[first][:2]
         raise ValueError(
             f"{label} returned non-finite values (NaN or inf) at {int(bad.sum())} of {bad.size} "
-            f"points{where}, e.g. at (x, y) = ({x:.3g}, {y:.3g}) m, t = {t_s:g} s"
+            f"points{where}, e.g. at (x, y) = ({x:.3g}, {y:.3g}) m"
+            + ("" if t_s is None else f", t = {t_s:g} s")
         )
     return arr
 

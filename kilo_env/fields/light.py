@@ -61,7 +61,9 @@ from kilo_env.fields.base import (
     Field,
     GaussianMixtureField,
     ImageField,
+    MovingSourceField,
     RadialField,
+    RampField,
     _quadrature_grid,
 )
 
@@ -579,6 +581,17 @@ def as_light_model(field: Field) -> LightModel:
 
 
 # =========================================================================== FieldBatch
+def can_fail(field: Field) -> bool:
+    """Whether evaluating ``field`` may raise: False for kilo_env's own field types (their
+    parameters are checked when they are made and their values are plain arithmetic on
+    them), True for anything else (a callable, a user's Field subclass, a moving source over
+    one)."""
+    if type(field) is MovingSourceField:
+        return can_fail(field.base)
+    return type(field) not in (RadialField, RampField, GaussianMixtureField, ImageField,
+                               LightModel)
+
+
 class FieldBatch:
     """One :class:`~kilo_env.fields.Field` per swarm of a batch of ``B`` swarms.
 
@@ -682,6 +695,12 @@ class FieldBatch:
         self._is_model = np.array([isinstance(f, LightModel) for f in self._fields])
         self._tv = np.array([f.time_varying for f in self._fields])
         self._any_tv = bool(self._tv.any())
+        self._can_fail = any(can_fail(f) for f in ({id(f): f for f in self._fields}.values()))
+
+    @property
+    def can_fail(self) -> bool:
+        """True if evaluating some swarm's field may raise (:func:`can_fail`)."""
+        return self._can_fail
 
     def _rows(self, swarms: Any) -> np.ndarray:
         if swarms is None:
