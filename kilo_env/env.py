@@ -66,7 +66,7 @@ from kilo_env.env_config import EnvConfig, resolve_env_config
 from kilo_env.observation import size_formula, slot_table
 from kilo_env.reward import REWARD_TERMS, term_table
 from kilo_env.task import Task
-from kilo_env.wrappers import FlatActions
+from kilo_env.wrappers import FlatActions, check_flat_action
 
 if __doc__:  # None under python -OO; the tables derive from the registries
     __doc__ = (__doc__.replace("{obs_size}", size_formula())
@@ -274,23 +274,37 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
 
 
 class ActionCheckWrapper(BaseWrapper):
-    """An AEC wrapper that rejects an action outside the agent's space at once, with a
-    ``ValueError`` naming the agent (PettingZoo's ``AssertOutOfBoundsWrapper``, but with the
-    env's error type); the ParallelEnv would only see it at the end of the cycle."""
+    """An AEC wrapper that rejects a bad action at once, with a ``ValueError`` naming the
+    agent (PettingZoo's ``AssertOutOfBoundsWrapper``, but with the env's error type and
+    rules); the ParallelEnv would only see it at the end of the cycle. The rules are the
+    ParallelEnv's: a ``MultiDiscrete`` action is 3 integer values in range (integer-valued
+    floats too, as ``SwarmSim.check_actions`` takes them); a ``Discrete`` one
+    (``flat_actions=True``) an integer in range, never a float such as ``3.0``
+    (:func:`kilo_env.wrappers.check_flat_action`). A finished (truncated) agent takes
+    ``None``, PettingZoo's dead step; any other action for it is a ValueError."""
 
     def step(self, action: Any) -> None:
         agent = self.agent_selection
-        if not (action is None and (self.terminations[agent] or self.truncations[agent])):
-            space = self.action_space(agent)
-            nvec = space.nvec if isinstance(space, spaces.MultiDiscrete) else np.array(space.n)
+        if self.terminations[agent] or self.truncations[agent]:
+            if action is not None:
+                why = "truncated" if self.truncations[agent] else "terminated"
+                raise ValueError(f"{agent} is {why} (its episode is over): step it with None, "
+                                 f"which removes it, or call reset(); got the action {action!r}")
+            super().step(action)
+            return
+        space = self.action_space(agent)
+        if isinstance(space, spaces.Discrete):
+            check_flat_action(agent, action, int(space.n))
+        else:
+            nvec = space.nvec
             a = np.asarray(action)
             ok = (a.shape == nvec.shape and a.dtype.kind in "iuf" and bool(np.isfinite(a).all())
                   and bool((a == np.round(a)).all()) and bool((a >= 0).all())
                   and bool((a < nvec).all()))
             if not ok:
-                what = (f"{len(nvec)} integers in 0..{nvec - 1}" if nvec.shape
-                        else f"an integer in 0..{int(nvec) - 1}")
-                raise ValueError(f"action of {agent} must be {what}, got {action!r}")
+                raise ValueError(f"invalid action: the action of {agent} must be "
+                                 f"{len(nvec)} integers in 0..{(nvec - 1).tolist()}, got "
+                                 f"{action!r}")
         super().step(action)
 
 

@@ -22,6 +22,8 @@ SB3's VecEnv rules, as :class:`~stable_baselines3.common.vec_env.DummyVecEnv` fo
   robots in the ROI, coverage, ...), ``"episode_reward_terms"`` the episode sums of every
   unweighted reward term of the swarm, and ``"swarm"`` the swarm's index;
 - ``render()`` is an ``rgb_array`` frame of swarm 0;
+- actions are ``(num_envs, 3)`` (a wrong shape is reported as given); after ``close()``,
+  ``reset()`` and ``step()`` raise ``RuntimeError``;
 - the slots share one simulator, so ``get_attr`` / ``set_attr`` / ``env_method`` act on this
   object (one result per requested slot) and ``env_is_wrapped`` is False for every slot.
 
@@ -88,6 +90,7 @@ class KiloVecEnv(VecEnv):
         self.horizon_s = self.task.horizon_s
         self._actions: np.ndarray | None = None
         self._has_reset = False
+        self._closed = False
         super().__init__(self.n_swarms * self.n_robots, self.task.observation_space,
                          self.task.action_space)
         self.metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -100,6 +103,7 @@ class KiloVecEnv(VecEnv):
     # ------------------------------------------------------------------ VecEnv API
     def reset(self) -> np.ndarray:
         """Start every swarm; returns the first observations ``(num_envs, D)`` float32."""
+        self._check_open("reset()")
         seed = self._seeds[0]
         obs = self.task.reset(seed=None if seed is None else int(seed))
         self._has_reset = True
@@ -109,17 +113,21 @@ class KiloVecEnv(VecEnv):
         return obs.reshape(self.num_envs, self.layout.size)
 
     def step_async(self, actions: np.ndarray) -> None:
+        self._check_open("step()")
         self._actions = np.asarray(actions)
 
     def step_wait(self) -> VecEnvStepReturn:
+        self._check_open("step()")
         if not self._has_reset:
             raise RuntimeError("call reset() before step()")
         if self._actions is None:
             raise RuntimeError("call step_async() before step_wait()")
         actions, self._actions = self._actions, None
-        if actions.shape[:1] != (self.num_envs,):
-            raise ValueError(f"actions must have shape ({self.num_envs}, 3), got {actions.shape}")
-        res = self.task.step(actions.reshape(self.n_swarms, self.n_robots, -1))
+        shape = (self.num_envs, len(self.action_space.nvec))
+        if actions.shape != shape:
+            raise ValueError(f"actions must have shape {shape} (one (motion, update, signal) "
+                             f"row per slot), got {actions.shape}")
+        res = self.task.step(actions.reshape(self.n_swarms, self.n_robots, shape[1]))
         rewards = res.rewards.reshape(-1).astype(np.float32)
         obs = res.observations.reshape(self.num_envs, self.layout.size)
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
@@ -146,7 +154,15 @@ class KiloVecEnv(VecEnv):
         obs.reshape(self.n_swarms, n, -1)[finished] = fresh[finished]
 
     def close(self) -> None:
+        """Release the renderer; afterwards :meth:`reset` and :meth:`step` raise (make a new
+        env). Closing twice is fine."""
         self.task.close()
+        self._closed = True
+
+    def _check_open(self, what: str) -> None:
+        if self._closed:
+            raise RuntimeError(f"{what} after close(): this KiloVecEnv is closed; make a new "
+                               "one")
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
         """Seed the next :meth:`reset` (the swarms share one generator, seeded with ``seed``);

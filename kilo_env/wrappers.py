@@ -21,7 +21,21 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from kilo_env.checks import is_int
 
-__all__ = ["FlatActions", "flat_index", "unflatten"]
+__all__ = ["FlatActions", "check_flat_action", "flat_index", "unflatten"]
+
+
+def check_flat_action(agent: str, action: Any, n_actions: int) -> int:
+    """The ``Discrete(n_actions)`` action of ``agent`` as an int: an integer (a Python or
+    numpy integer, or an integer array of shape ``()`` or ``(1,)``) in ``0 .. n_actions -
+    1``; ValueError naming the agent otherwise (a float such as ``3.0`` too). The one rule of
+    the ParallelEnv (:class:`FlatActions`) and the AEC env's action check."""
+    a = action
+    if isinstance(a, np.ndarray) and a.shape in ((), (1,)):
+        a = a.reshape(()).item()
+    if isinstance(a, bool) or not is_int(a) or not 0 <= int(a) < n_actions:
+        raise ValueError(f"invalid action: the action of {agent} must be an integer in "
+                         f"0..{n_actions - 1}, got {action!r}")
+    return int(a)
 
 
 def flat_index(action: Any, nvec: np.ndarray) -> int:
@@ -70,14 +84,8 @@ class FlatActions(BaseParallelWrapper):
         if not isinstance(actions, dict):
             raise ValueError(f"actions must be a dict agent -> action, got "
                              f"{type(actions).__name__}")
-        out = {}
-        for agent, a in actions.items():
-            if isinstance(a, np.ndarray) and a.shape in ((), (1,)):
-                a = a.reshape(()).item()
-            if isinstance(a, bool) or not is_int(a) or not 0 <= int(a) < self.n_actions:
-                raise ValueError(f"invalid action: the action of {agent} must be an integer "
-                                 f"in 0..{self.n_actions - 1}, got {a!r}")
-            out[agent] = self._table[int(a)]
+        out = {agent: self._table[check_flat_action(agent, a, self.n_actions)]
+               for agent, a in actions.items()}
         return self.env.step(out)
 
     def __repr__(self) -> str:

@@ -287,3 +287,41 @@ def test_user_callable_and_image_fields():
     env = small_env(field=img)
     env.reset(seed=0)
     assert env.metrics()["z_gt"] == pytest.approx(1023 / 2, rel=0.06)
+
+
+# ---------------------------------------------------------------------- AEC actions (issue 19)
+def test_aec_stepping_a_truncated_agent_with_an_action_is_a_clear_error():
+    """PettingZoo removes a finished agent with a None action; any other action raised a
+    bare ``AssertionError('')`` deep inside PettingZoo. Now a ValueError names the agent and
+    says what to do; None still works, and the episode ends as before."""
+    aec = kilo_env.env(n_robots=3, max_cycles=2)
+    aec.reset(seed=0)
+    for _ in range(2 * 3):  # two cycles of three agents: every agent truncated
+        aec.step(np.array([1, 0, 0]))
+    agent = aec.agent_selection
+    assert aec.truncations[agent]
+    with pytest.raises(ValueError, match=rf"{agent} is truncated .*step it with None") as err:
+        aec.step(np.array([1, 0, 0]))
+    assert "\n" not in str(err.value)
+    while aec.agents:
+        aec.step(None)
+    assert aec.agents == []
+
+
+@pytest.mark.parametrize("bad", [3.0, np.float64(3.0), np.array(3.0), 96, -1, True,
+                                 [1, 2, 3], "3"])
+def test_aec_flat_actions_follow_the_flat_parallel_rule_at_once(bad):
+    """``flat_actions=True``: the AEC check accepted ``3.0``, which the ParallelEnv's
+    FlatActions rejects, so the error came a cycle later for another agent. Both faces now
+    apply one rule (an integer in 0..95), and the AEC env raises at once for the agent that
+    acted."""
+    par = kilo_env.parallel_env(n_robots=3, max_cycles=5, flat_actions=True)
+    par.reset(seed=0)
+    with pytest.raises(ValueError, match="must be an integer in 0..95"):
+        par.step(dict.fromkeys(par.agents, bad))
+    aec = kilo_env.env(n_robots=3, max_cycles=5, flat_actions=True)
+    aec.reset(seed=0)
+    with pytest.raises(ValueError, match="the action of kilobot_0 must be an integer in 0..95"):
+        aec.step(bad)
+    for good in (3, np.int64(95), np.array([7])):  # what the ParallelEnv takes, the AEC too
+        aec.step(good)

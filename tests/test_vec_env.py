@@ -187,3 +187,28 @@ def test_scripted_policy_runs_on_the_vec_env_slots():
     obs = venv.reset()
     for _ in range(T):
         obs, *_ = venv.step(policy.act(obs))
+
+
+# ---------------------------------------------------------------------- issue 19
+def test_a_wrong_shape_action_is_reported_as_given():
+    """A ``(num_envs,)`` action was reported as "got (3, 5, 1)", the reshaped shape."""
+    venv = make()
+    venv.reset()
+    for shape in [(B * N,), (B * N, 2), (B * N, 3, 1), (B * N * 3,)]:
+        with pytest.raises(ValueError) as err:
+            venv.step(np.zeros(shape, dtype=np.int64))
+        assert f"got {shape}" in str(err.value)
+        assert f"must have shape ({B * N}, 3)" in str(err.value)
+    obs, *_ = venv.step(np.zeros((B * N, 3), dtype=np.int64))  # nothing was consumed
+    assert obs.shape == (B * N, venv.observation_space.shape[0])
+
+
+def test_step_and_reset_after_close_raise():
+    venv = make()
+    venv.reset()
+    venv.close()
+    with pytest.raises(RuntimeError, match=r"step\(\) after close\(\)"):
+        venv.step(np.zeros((B * N, 3), dtype=np.int64))
+    with pytest.raises(RuntimeError, match=r"reset\(\) after close\(\)"):
+        venv.reset()
+    venv.close()  # twice is fine
