@@ -120,6 +120,19 @@ class raw_env(ParallelEnv, EzPickle):  # noqa: N801 - PettingZoo's naming conven
         self._window = None
         self._has_reset = False
 
+    # ------------------------------------------------------------------ copies
+    def __getstate__(self) -> dict[str, Any]:
+        """The whole env, mid-episode: the simulation's state, its generators' states and
+        step count, the agents (``copy.deepcopy`` and ``pickle`` use this, not EzPickle's
+        constructor arguments, which gave an env that was never reset). A window is not
+        copied (the copy opens its own when it renders)."""
+        state = self.__dict__.copy()
+        state["_window"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> spaces.Box:
         return self.observation_spaces[agent]

@@ -99,6 +99,13 @@ class Task:
         """Unweighted per-robot shares ``(B, N)`` of every reward term at the last step."""
         self._renderer = None
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Everything but the renderer (rebuilt at the next frame): ``copy.deepcopy`` and
+        ``pickle`` of a task (and of the envs over it) keep the episode."""
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
+
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, swarms: np.ndarray | None = None,
               fields: Any = None) -> np.ndarray:

@@ -325,3 +325,71 @@ def test_aec_flat_actions_follow_the_flat_parallel_rule_at_once(bad):
         aec.step(bad)
     for good in (3, np.int64(95), np.array([7])):  # what the ParallelEnv takes, the AEC too
         aec.step(good)
+
+
+# ---------------------------------------------------------------------- copies (issue 19)
+def _copies(env):
+    import copy
+    import pickle
+
+    return {"deepcopy": copy.deepcopy(env), "pickle": pickle.loads(pickle.dumps(env))}
+
+
+@pytest.mark.parametrize("field", ["radial", "random", "moving"])
+def test_a_copied_parallel_env_continues_the_episode_bit_for_bit(field):
+    """``copy.deepcopy`` / pickle of a ParallelEnv mid-episode gave an env that was never
+    reset (EzPickle rebuilt it from its arguments). The copy now holds the episode -- state,
+    generators, step count, agents -- and continues exactly as the original, past the
+    episode's end and into the next one (a random field: its own generator too)."""
+    env = small_env(n_robots=6, max_cycles=8, field=field)
+    env.reset(seed=4)
+    rng = np.random.default_rng(0)
+
+    def acts(e):
+        return {a: rng.integers(0, [4, 6, 4]) for a in e.agents}
+
+    for _ in range(5):
+        env.step(acts(env))
+    copies = _copies(env)
+    for copy_ in copies.values():
+        assert copy_.agents == env.agents and copy_ is not env
+        assert copy_.sim is not env.sim and copy_.sim.pos is not env.sim.pos
+    for _ in range(3):  # to the end of the episode (8 steps)
+        a = acts(env)
+        out = env.step(a)
+        for copy_ in copies.values():
+            again = copy_.step(a)
+            assert again[1:] == out[1:]
+            for agent in out[0]:
+                np.testing.assert_array_equal(again[0][agent], out[0][agent])
+    assert env.agents == [] and all(c.agents == [] for c in copies.values())
+    assert all(c.metrics() == env.metrics() for c in copies.values())
+    obs, _ = env.reset()  # unseeded: the generators continue, in the copies alike
+    for copy_ in copies.values():
+        again, _ = copy_.reset()
+        for agent in obs:
+            np.testing.assert_array_equal(again[agent], obs[agent])
+        np.testing.assert_array_equal(copy_.positions, env.positions)
+
+
+def test_a_copied_aec_env_continues_the_episode_bit_for_bit():
+    env = kilo_env.env(n_robots=4, max_cycles=6)
+    env.reset(seed=2)
+    rng = np.random.default_rng(1)
+    for _ in range(9):  # mid-cycle: two cycles and one agent of the third
+        env.step(rng.integers(0, [4, 6, 4]))
+    copies = _copies(env)
+    while env.agents:
+        agent = env.agent_selection
+        last = env.last()
+        action = None if last[2] or last[3] else rng.integers(0, [4, 6, 4])
+        env.step(action)
+        for copy_ in copies.values():
+            assert copy_.agent_selection == agent
+            theirs = copy_.last()
+            np.testing.assert_array_equal(theirs[0], last[0])
+            assert theirs[1:] == last[1:]
+            copy_.step(action)
+            assert copy_.agents == env.agents
+            assert copy_.rewards == env.rewards
+    assert all(c.agents == [] for c in copies.values())

@@ -212,3 +212,35 @@ def test_step_and_reset_after_close_raise():
     with pytest.raises(RuntimeError, match=r"reset\(\) after close\(\)"):
         venv.reset()
     venv.close()  # twice is fine
+
+
+def test_a_copied_vec_env_continues_bit_for_bit_through_auto_resets():
+    """deepcopy / pickle of a KiloVecEnv mid-episode: the copy steps exactly as the
+    original, through the auto-reset of finished swarms (random fields: their generator
+    too) and the terminal observations in the infos."""
+    import copy
+    import pickle
+
+    venv = make(field="random")
+    venv.seed(3)
+    venv.reset()
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        venv.step(random_actions(venv, rng))
+    copies = [copy.deepcopy(venv), pickle.loads(pickle.dumps(venv))]
+    for _ in range(2 * T):  # two auto-resets
+        actions = random_actions(venv, rng)
+        obs, rew, done, infos = venv.step(actions)
+        for c in copies:
+            obs2, rew2, done2, infos2 = c.step(actions)
+            np.testing.assert_array_equal(obs2, obs)
+            np.testing.assert_array_equal(rew2, rew)
+            np.testing.assert_array_equal(done2, done)
+            for i, j in zip(infos, infos2, strict=True):
+                assert i.keys() == j.keys()
+                if "terminal_observation" in i:
+                    np.testing.assert_array_equal(i["terminal_observation"],
+                                                  j["terminal_observation"])
+                    assert i["episode_metrics"] == j["episode_metrics"]
+    for c in copies:
+        np.testing.assert_array_equal(c.sim.pos, venv.sim.pos)
