@@ -379,3 +379,55 @@ def test_a_field_that_raises_mid_step_leaves_the_env_where_it_was(backend, time_
                 np.testing.assert_array_equal(obs[agent], obs_ref[agent])
         np.testing.assert_array_equal(env.positions, ref.positions)
         np.testing.assert_array_equal(env.estimates, ref.estimates)
+
+
+# --------------------------------------------------------------------------- image size
+def test_images_are_stored_as_float32_with_the_values_kept():
+    """Issue 19: an image was kept as float64 (an 8000^2 uint8 image: 488 MiB). It is
+    float32 now, scaled in float64 and then rounded, so the peak is exact and the field's
+    values match the float64 computation to float32 precision."""
+    rng = np.random.default_rng(0)
+    raw = rng.integers(0, 256, size=(300, 200, 3), dtype=np.uint8)
+    f = ImageField(image=raw)
+    assert f.image.dtype == np.float32 and f.image.shape == (300, 200)
+    assert f.image.max() == LIGHT_MAX
+    expect = raw[..., :3].astype(np.float64).mean(axis=-1)
+    expect *= LIGHT_MAX / expect.max()
+    np.testing.assert_allclose(f.image, expect, rtol=1e-7, atol=0)
+    pts = rng.uniform(-A, A, size=(1000, 2))
+    assert f.values(pts).dtype == np.float64
+    exact = ImageField(image=np.array([[40.0, 1000.0], [500.0, 0.0]]), scale=False)
+    assert exact.image.dtype == np.float32 and exact.image.tolist() == [[40, 1000], [500, 0]]
+
+
+def test_an_image_past_the_size_cap_is_one_clear_error():
+    from kilo_env.fields import IMAGE_MAX_PIXELS
+
+    assert IMAGE_MAX_PIXELS == 4096 * 4096
+    big = np.broadcast_to(np.uint8(7), (4097, 4096))  # no memory for the pixels themselves
+    with pytest.raises(ValueError) as err:
+        ImageField(image=big)
+    text = str(err.value)
+    assert "4097 x 4096" in text and "4096 x 4096" in text and "downsample" in text
+    assert "\n" not in text
+    with pytest.raises(ValueError, match="8000 x 8000"):
+        ImageField(image=np.broadcast_to(np.uint8(1), (8000, 8000, 3)))
+    edge = ImageField(image=np.broadcast_to(np.arange(4096, dtype=np.uint8), (4096, 4096)))
+    assert edge.image.shape == (4096, 4096) and edge.image.nbytes == 64 * 2**20
+
+
+def test_a_time_varying_fields_statistics_are_a_pairwise_sum_not_a_blas_dot():
+    """The ROI mean and variance of a time-varying field are computed at every step. They
+    were a BLAS dot (``w @ v``), which on a busy machine woke BLAS's threads at every step
+    (the moving preset: 4-16 ms a step against 0.25 ms for radial at 10 robots) and whose
+    summation order may follow BLAS's thread count. They are numpy's pairwise sum now, as for
+    light models: exactly ``np.sum(w * v)``."""
+    from kilo_env.fields import QUAD_ORDER, _quadrature_grid
+
+    field = make_field("moving")
+    for t in (0.0, 37.0, 1234.5):
+        pts, w = _quadrature_grid(field.roi_half_width_m, field.quad_panels, QUAD_ORDER)
+        v = field.values(pts, t)
+        mean = float(np.sum(w * v))
+        assert field.z_gt(t) == mean
+        assert field.variance(t) == max(float(np.sum(w * (v - mean) ** 2)), VARIANCE_FLOOR)

@@ -4,6 +4,7 @@ fields (:mod:`.light`), and seeded field distributions with held-out test fields
 
 from kilo_env.fields.base import (
     FIELD_NAMES,
+    IMAGE_MAX_PIXELS,
     LIGHT_MAX,
     PROBE_HALF_WIDTH_M,
     PROBE_POINTS,
@@ -59,7 +60,8 @@ from kilo_env.fields.light import (
 
 __all__ = [
     "COMPONENT_TYPES", "DISTRIBUTION_NAMES", "FAMILY_TYPES", "FIELD_DISTRIBUTIONS",
-    "FIELD_NAMES", "LIGHT_MAX", "PROBE_HALF_WIDTH_M", "PROBE_POINTS", "PROBE_TIMES_S",
+    "FIELD_NAMES", "IMAGE_MAX_PIXELS", "LIGHT_MAX", "PROBE_HALF_WIDTH_M", "PROBE_POINTS",
+    "PROBE_TIMES_S",
     "QUAD_ORDER", "QUAD_PANELS", "ROI_HALF_WIDTH_M", "VARIANCE_FLOOR",
     "CallableField", "Checker", "Component", "Cone", "ConeFamily", "Field", "FieldBatch",
     "FieldDistribution", "Gaussian", "GaussianMixtureField", "GaussianMixtureFamily",

@@ -103,8 +103,11 @@ class Field(ABC):
     def _quadrature_stats(self, t_s: float) -> tuple[float, float]:
         pts, w = _quadrature_grid(self.roi_half_width_m, self.quad_panels, QUAD_ORDER)
         v = _checked_values(self.label, self.values(pts, t_s), pts, t_s, where=" inside the ROI")
-        mean = float(w @ v)
-        var = float(w @ (v - mean) ** 2)
+        # np.sum, not BLAS (w @ v): the same pairwise sum on every machine, never threaded;
+        # a threaded BLAS dot woke its threads at every step of a time-varying field, 5-14 ms
+        # each on a busy machine (the moving preset's steps were ~20x a radial one's)
+        mean = float(np.sum(w * v))
+        var = float(np.sum(w * (v - mean) ** 2))
         return mean, var
 
     def _stats(self, t_s: float) -> tuple[float, float]:
@@ -276,6 +279,12 @@ class GaussianMixtureField(Field):
         return np.clip(self.peak * out, 0.0, LIGHT_MAX)
 
 
+IMAGE_MAX_PIXELS = 4096 * 4096
+"""The most pixels an :class:`ImageField` takes (4096 x 4096: 64 MiB as float32; over the
+0.9 m ROI a pixel is then 0.2 mm, far below a Kilobot's 33 mm body). A larger image is a
+ValueError: downsample it."""
+
+
 @dataclass(frozen=True, eq=False)
 class ImageField(Field):
     """A 2-D array mapped onto the ROI, bilinearly interpolated.
@@ -283,6 +292,11 @@ class ImageField(Field):
     ``image[row, col]``: row 0 is the top edge (y = +h), column 0 the left edge (x = -h), as
     an image is displayed. Values are scaled so that ``image.max()`` maps to ``peak`` unless
     ``scale=False``. Outside the ROI the field is ``outside`` (default 0).
+
+    The image is stored as float32 (the scaling computed in float64, then rounded; light
+    values are at most 1023, so float32 keeps them to ~6e-5 sensor units), at most
+    :data:`IMAGE_MAX_PIXELS` pixels (4096 x 4096): an 8000 x 8000 image is a ValueError,
+    not 488 MiB of float64.
     """
 
     image: np.ndarray = None  # type: ignore[assignment]
@@ -312,24 +326,20 @@ class ImageField(Field):
                     f"{own}.image: a 3-D image must be (H, W, C) with C = 1 (grey), 3 (RGB) or 4 "
                     f"(RGBA, the alpha channel ignored), got shape {img.shape}{hint}"
                 )
-        img = img.astype(np.float64)
-        if img.ndim == 3:
-            img = img[..., :3].mean(axis=-1)
-        if img.ndim != 2 or min(img.shape) < 2:
+        plane = img.shape[:2] if img.ndim == 3 else img.shape
+        if img.ndim not in (2, 3) or min(plane) < 2:
             raise ValueError(f"{own}.image must be a 2-D array of at least 2x2 (or (H, W, C)), "
                              f"got shape {img.shape}")
-        if not np.all(np.isfinite(img)):
-            raise ValueError(f"{own}.image must contain only finite values")
+        pixels = int(plane[0]) * int(plane[1])
+        if pixels > IMAGE_MAX_PIXELS:
+            raise ValueError(f"{own}.image has {plane[0]} x {plane[1]} = {pixels:,} pixels, "
+                             f"more than the {IMAGE_MAX_PIXELS:,} (4096 x 4096) an ImageField "
+                             "takes: downsample it (at the cap a pixel is 0.2 mm of the ROI)")
         if not isinstance(self.scale, bool | np.bool_):
             raise ValueError(f"{own}.scale must be True or False, got {self.scale!r}")
         object.__setattr__(self, "scale", bool(self.scale))
         object.__setattr__(self, "peak", _check_light(f"{own}.peak", self.peak))
-        if self.scale:
-            top = img.max()
-            if top > 0:
-                factor = self.peak / float(top)  # inf only if top is subnormal
-                img = img * factor if math.isfinite(factor) else img / top * self.peak
-        object.__setattr__(self, "image", np.clip(img, 0.0, LIGHT_MAX))
+        object.__setattr__(self, "image", _image_float32(own, img, self.scale, self.peak))
         object.__setattr__(self, "outside", _check_light(f"{own}.outside", self.outside))
         _check_name(self.name)
 
@@ -348,6 +358,40 @@ class ImageField(Field):
         top = img[r0, c0] * (1 - fu) + img[r0, c0 + 1] * fu
         bottom = img[r0 + 1, c0] * (1 - fu) + img[r0 + 1, c0 + 1] * fu
         return np.where(inside, top * (1 - fv) + bottom * fv, self.outside)
+
+
+_IMAGE_ROWS = 512
+"""Rows converted at a time by :func:`_image_float32` (bounds its float64 scratch)."""
+
+
+def _image_float32(own: str, img: np.ndarray, scale: bool, peak: float) -> np.ndarray:
+    """A checked image ``(H, W)`` or ``(H, W, C)`` as the float32 ``(H, W)`` light an
+    ImageField keeps: the mean of the first 3 channels, scaled so that its maximum is
+    ``peak`` (``scale``), clipped to 0..1023. Computed in float64 a block of rows at a
+    time, so the scratch memory stays small whatever the image's size; ValueError naming
+    ``own`` for a non-finite value."""
+    rows = img.shape[0]
+
+    def block(r: int) -> np.ndarray:
+        part = img[r:r + _IMAGE_ROWS].astype(np.float64)
+        return part[..., :3].mean(axis=-1) if part.ndim == 3 else part
+
+    top = -np.inf
+    for r in range(0, rows, _IMAGE_ROWS):
+        part = block(r)
+        if not np.all(np.isfinite(part)):
+            raise ValueError(f"{own}.image must contain only finite values")
+        top = max(top, float(part.max()))
+    factor = 1.0
+    if scale and top > 0:
+        factor = peak / top  # inf only if top is subnormal
+    out = np.empty(img.shape[:2], dtype=np.float32)
+    for r in range(0, rows, _IMAGE_ROWS):
+        part = block(r)
+        if factor != 1.0:
+            part = part * factor if math.isfinite(factor) else part / top * peak
+        out[r:r + _IMAGE_ROWS] = np.clip(part, 0.0, LIGHT_MAX)
+    return out
 
 
 @dataclass(frozen=True, eq=False)
