@@ -99,6 +99,13 @@ class Task:
         """Unweighted per-robot shares ``(B, N)`` of every reward term at the last step."""
         self._renderer = None
 
+    def __getstate__(self) -> dict[str, Any]:
+        """Everything but the renderer (rebuilt at the next frame): ``copy.deepcopy`` and
+        ``pickle`` of a task (and of the envs over it) keep the episode."""
+        state = self.__dict__.copy()
+        state["_renderer"] = None
+        return state
+
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int | None = None, swarms: np.ndarray | None = None,
               fields: Any = None) -> np.ndarray:
@@ -128,9 +135,11 @@ class Task:
     def step(self, actions: np.ndarray, *, validated: bool = False) -> StepResult:
         """Advance every swarm one control step. ``actions``: ``(B, N, 3)`` integers (motion,
         update, signal), checked unless ``validated`` (from :meth:`check_actions`)."""
-        self.sim.step(actions, validated=validated)
-        truth = self.sim.ground_truth()
-        shares = reward_shares(self.sim, REWARD_TERMS, truth)
+        a = actions if validated else self.sim.check_actions(actions)
+        with self.sim.atomic():  # a field that fails in the step or its truth: no step
+            self.sim.step(a, validated=True)
+            truth = self.sim.ground_truth()
+            shares = reward_shares(self.sim, REWARD_TERMS, truth)
         self.last_shares = shares
         per_robot = combine(shares, self.weights)
         swarm_reward = per_robot.sum(axis=1)

@@ -287,3 +287,109 @@ def test_user_callable_and_image_fields():
     env = small_env(field=img)
     env.reset(seed=0)
     assert env.metrics()["z_gt"] == pytest.approx(1023 / 2, rel=0.06)
+
+
+# ---------------------------------------------------------------------- AEC actions (issue 19)
+def test_aec_stepping_a_truncated_agent_with_an_action_is_a_clear_error():
+    """PettingZoo removes a finished agent with a None action; any other action raised a
+    bare ``AssertionError('')`` deep inside PettingZoo. Now a ValueError names the agent and
+    says what to do; None still works, and the episode ends as before."""
+    aec = kilo_env.env(n_robots=3, max_cycles=2)
+    aec.reset(seed=0)
+    for _ in range(2 * 3):  # two cycles of three agents: every agent truncated
+        aec.step(np.array([1, 0, 0]))
+    agent = aec.agent_selection
+    assert aec.truncations[agent]
+    with pytest.raises(ValueError, match=rf"{agent} is truncated .*step it with None") as err:
+        aec.step(np.array([1, 0, 0]))
+    assert "\n" not in str(err.value)
+    while aec.agents:
+        aec.step(None)
+    assert aec.agents == []
+
+
+@pytest.mark.parametrize("bad", [3.0, np.float64(3.0), np.array(3.0), 96, -1, True,
+                                 [1, 2, 3], "3"])
+def test_aec_flat_actions_follow_the_flat_parallel_rule_at_once(bad):
+    """``flat_actions=True``: the AEC check accepted ``3.0``, which the ParallelEnv's
+    FlatActions rejects, so the error came a cycle later for another agent. Both faces now
+    apply one rule (an integer in 0..95), and the AEC env raises at once for the agent that
+    acted."""
+    par = kilo_env.parallel_env(n_robots=3, max_cycles=5, flat_actions=True)
+    par.reset(seed=0)
+    with pytest.raises(ValueError, match="must be an integer in 0..95"):
+        par.step(dict.fromkeys(par.agents, bad))
+    aec = kilo_env.env(n_robots=3, max_cycles=5, flat_actions=True)
+    aec.reset(seed=0)
+    with pytest.raises(ValueError, match="the action of kilobot_0 must be an integer in 0..95"):
+        aec.step(bad)
+    for good in (3, np.int64(95), np.array([7])):  # what the ParallelEnv takes, the AEC too
+        aec.step(good)
+
+
+# ---------------------------------------------------------------------- copies (issue 19)
+def _copies(env):
+    import copy
+    import pickle
+
+    return {"deepcopy": copy.deepcopy(env), "pickle": pickle.loads(pickle.dumps(env))}
+
+
+@pytest.mark.parametrize("field", ["radial", "random", "moving"])
+def test_a_copied_parallel_env_continues_the_episode_bit_for_bit(field):
+    """``copy.deepcopy`` / pickle of a ParallelEnv mid-episode gave an env that was never
+    reset (EzPickle rebuilt it from its arguments). The copy now holds the episode -- state,
+    generators, step count, agents -- and continues exactly as the original, past the
+    episode's end and into the next one (a random field: its own generator too)."""
+    env = small_env(n_robots=6, max_cycles=8, field=field)
+    env.reset(seed=4)
+    rng = np.random.default_rng(0)
+
+    def acts(e):
+        return {a: rng.integers(0, [4, 6, 4]) for a in e.agents}
+
+    for _ in range(5):
+        env.step(acts(env))
+    copies = _copies(env)
+    for copy_ in copies.values():
+        assert copy_.agents == env.agents and copy_ is not env
+        assert copy_.sim is not env.sim and copy_.sim.pos is not env.sim.pos
+    for _ in range(3):  # to the end of the episode (8 steps)
+        a = acts(env)
+        out = env.step(a)
+        for copy_ in copies.values():
+            again = copy_.step(a)
+            assert again[1:] == out[1:]
+            for agent in out[0]:
+                np.testing.assert_array_equal(again[0][agent], out[0][agent])
+    assert env.agents == [] and all(c.agents == [] for c in copies.values())
+    assert all(c.metrics() == env.metrics() for c in copies.values())
+    obs, _ = env.reset()  # unseeded: the generators continue, in the copies alike
+    for copy_ in copies.values():
+        again, _ = copy_.reset()
+        for agent in obs:
+            np.testing.assert_array_equal(again[agent], obs[agent])
+        np.testing.assert_array_equal(copy_.positions, env.positions)
+
+
+def test_a_copied_aec_env_continues_the_episode_bit_for_bit():
+    env = kilo_env.env(n_robots=4, max_cycles=6)
+    env.reset(seed=2)
+    rng = np.random.default_rng(1)
+    for _ in range(9):  # mid-cycle: two cycles and one agent of the third
+        env.step(rng.integers(0, [4, 6, 4]))
+    copies = _copies(env)
+    while env.agents:
+        agent = env.agent_selection
+        last = env.last()
+        action = None if last[2] or last[3] else rng.integers(0, [4, 6, 4])
+        env.step(action)
+        for copy_ in copies.values():
+            assert copy_.agent_selection == agent
+            theirs = copy_.last()
+            np.testing.assert_array_equal(theirs[0], last[0])
+            assert theirs[1:] == last[1:]
+            copy_.step(action)
+            assert copy_.agents == env.agents
+            assert copy_.rewards == env.rewards
+    assert all(c.agents == [] for c in copies.values())

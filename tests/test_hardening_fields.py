@@ -314,3 +314,120 @@ def test_built_in_presets_and_held_out_fields_pass_the_check():
         check_field(make_field(name))
     for held in held_out_fields():
         check_field(held.field)
+
+
+# --------------------------------------------------------------------------- a failing step
+class _Switch:
+    """A field function that raises while ``fail`` is set (``where="robots"``: at the
+    robots' positions; ``"roi"``: only on the ROI quadrature grid, i.e. in the ground truth
+    of a time-varying field)."""
+
+    def __init__(self, time_varying: bool, where: str = "robots"):
+        self.fail, self.time_varying, self.where = False, time_varying, where
+
+    def __call__(self, p, t=0.0):
+        grid = p.size > 10_000
+        if self.fail and (self.where == "robots") != grid:
+            raise RuntimeError("sensor model exploded")
+        return 500.0 - 900.0 * np.hypot(p[..., 0], p[..., 1]) + 0.01 * t
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize(("time_varying", "where"), [(False, "robots"), (True, "robots"),
+                                                     (True, "roi")])
+def test_a_field_that_raises_mid_step_leaves_the_env_where_it_was(backend, time_varying, where):
+    """Issue 19: the env had already moved (positions, estimates, time) when the field raised
+    at the new positions, so a retry diverged; and the error said t = 0 s at step 9. Now the
+    step is all or nothing: after the error the env is as before it, retrying gives exactly
+    the uninterrupted run, and the error names the true step and time."""
+    actions = [np.random.default_rng(k).integers(0, [4, 6, 4], size=(6, 3)) for k in range(12)]
+
+    def make(fn):
+        field = CallableField(fn, time_varying=time_varying)
+        env = kilo_env.parallel_env(n_robots=6, field=field, max_cycles=50)
+        env.reset(seed=3)
+        return env
+
+    def act(env, k):
+        return dict(zip(env.agents, actions[k], strict=True))
+
+    with kb.use_backend(backend):
+        switch = _Switch(time_varying, where)
+        env, ref = make(switch), make(_Switch(time_varying))
+        for k in range(8):
+            env.step(act(env, k))
+            ref.step(act(ref, k))
+        before = (env.positions, env.headings, env.estimates, env.sim.steps.copy(),
+                  env.sim.light.copy(), env.sim.rng.bit_generator.state)
+        switch.fail = True
+        with pytest.raises(ValueError) as err:
+            env.step(act(env, 8))
+        text = str(err.value)
+        assert "sensor model exploded" in text and "control step 9 (t = 9 s)" in text
+        assert "t = 0 s" not in text and "\n" not in text
+        after = (env.positions, env.headings, env.estimates, env.sim.steps,
+                 env.sim.light, env.sim.rng.bit_generator.state)
+        for x, y in zip(before[:5], after[:5], strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert before[5] == after[5]
+        switch.fail = False
+        for k in range(8, 12):
+            obs, rew, *_ = env.step(act(env, k))
+            obs_ref, rew_ref, *_ = ref.step(act(ref, k))
+            assert rew == rew_ref
+            for agent in obs:
+                np.testing.assert_array_equal(obs[agent], obs_ref[agent])
+        np.testing.assert_array_equal(env.positions, ref.positions)
+        np.testing.assert_array_equal(env.estimates, ref.estimates)
+
+
+# --------------------------------------------------------------------------- image size
+def test_images_are_stored_as_float32_with_the_values_kept():
+    """Issue 19: an image was kept as float64 (an 8000^2 uint8 image: 488 MiB). It is
+    float32 now, scaled in float64 and then rounded, so the peak is exact and the field's
+    values match the float64 computation to float32 precision."""
+    rng = np.random.default_rng(0)
+    raw = rng.integers(0, 256, size=(300, 200, 3), dtype=np.uint8)
+    f = ImageField(image=raw)
+    assert f.image.dtype == np.float32 and f.image.shape == (300, 200)
+    assert f.image.max() == LIGHT_MAX
+    expect = raw[..., :3].astype(np.float64).mean(axis=-1)
+    expect *= LIGHT_MAX / expect.max()
+    np.testing.assert_allclose(f.image, expect, rtol=1e-7, atol=0)
+    pts = rng.uniform(-A, A, size=(1000, 2))
+    assert f.values(pts).dtype == np.float64
+    exact = ImageField(image=np.array([[40.0, 1000.0], [500.0, 0.0]]), scale=False)
+    assert exact.image.dtype == np.float32 and exact.image.tolist() == [[40, 1000], [500, 0]]
+
+
+def test_an_image_past_the_size_cap_is_one_clear_error():
+    from kilo_env.fields import IMAGE_MAX_PIXELS
+
+    assert IMAGE_MAX_PIXELS == 4096 * 4096
+    big = np.broadcast_to(np.uint8(7), (4097, 4096))  # no memory for the pixels themselves
+    with pytest.raises(ValueError) as err:
+        ImageField(image=big)
+    text = str(err.value)
+    assert "4097 x 4096" in text and "4096 x 4096" in text and "downsample" in text
+    assert "\n" not in text
+    with pytest.raises(ValueError, match="8000 x 8000"):
+        ImageField(image=np.broadcast_to(np.uint8(1), (8000, 8000, 3)))
+    edge = ImageField(image=np.broadcast_to(np.arange(4096, dtype=np.uint8), (4096, 4096)))
+    assert edge.image.shape == (4096, 4096) and edge.image.nbytes == 64 * 2**20
+
+
+def test_a_time_varying_fields_statistics_are_a_pairwise_sum_not_a_blas_dot():
+    """The ROI mean and variance of a time-varying field are computed at every step. They
+    were a BLAS dot (``w @ v``), which on a busy machine woke BLAS's threads at every step
+    (the moving preset: 4-16 ms a step against 0.25 ms for radial at 10 robots) and whose
+    summation order may follow BLAS's thread count. They are numpy's pairwise sum now, as for
+    light models: exactly ``np.sum(w * v)``."""
+    from kilo_env.fields import QUAD_ORDER, _quadrature_grid
+
+    field = make_field("moving")
+    for t in (0.0, 37.0, 1234.5):
+        pts, w = _quadrature_grid(field.roi_half_width_m, field.quad_panels, QUAD_ORDER)
+        v = field.values(pts, t)
+        mean = float(np.sum(w * v))
+        assert field.z_gt(t) == mean
+        assert field.variance(t) == max(float(np.sum(w * (v - mean) ** 2)), VARIANCE_FLOOR)
