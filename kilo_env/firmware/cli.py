@@ -42,7 +42,7 @@ def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
                    "in it; never a symlink")
     p.add_argument("--force", action="store_true",
                    help="also replace a non-empty --out folder that is not an earlier "
-                   "export (everything in it is removed)")
+                   "export (the folder as it was is kept beside as OUT.before-export)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="a PaperParams field for --policy paper (repeatable), e.g. "
                    "--set distance_rule=last; refused when the robot's C type cannot hold "

@@ -20,8 +20,10 @@ The project is written as one unit: into a new temporary folder beside ``out``, 
 ``out``'s place once every file is complete (nothing is ever written through a symlink; on
 an error ``out`` is as it was and the error names the file). ``out`` may be missing, an
 empty folder or an earlier export (a folder holding this tool's ``export.json``), which is
-replaced as a whole, with whatever was built or added in it; any other non-empty folder is
-refused unless ``force=True`` (``--force``), which replaces it as a whole too.
+replaced as a whole, with what was built in it; any other non-empty folder is refused unless
+``force=True`` (``--force``). A folder replaced while it holds files no export
+wrote (``--force``, or files a user added to an earlier export) is kept beside, as
+``OUT.before-export``: nothing the user put there is deleted.
 
 Only the C templates of ``kilo_env/firmware/c`` are copied; kilolib itself is not part of
 the project (its licence does not allow it): the user points ``KILOLIB`` at their own.
@@ -33,6 +35,7 @@ import errno
 import json
 import os
 import shutil
+import sys
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -203,29 +206,56 @@ def _write_project(out: Path, policy_src: str, config_h: str, extra: dict[str, s
             os.chmod(folder, mode)
         for name in files:
             os.chmod(tmp / name, 0o666 & ~_umask())
-        _swap_in(tmp, out)
+        kept = _swap_in(tmp, out, keep_old=_holds_foreign_files(out, files))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+    if kept is not None:
+        print(f"kilo-env export: {out} held files no export wrote; the folder as it was is "
+              f"kept as {kept}", file=sys.stderr)
 
 
-def _swap_in(tmp: Path, out: Path) -> None:
+GENERATED = ("build", "paper.c", "mlp.c", "ke_weights.h")
+"""What an export of another policy or the project's Makefile (``build/``) put in an export
+folder: replaced with the project, not kept."""
+
+
+def _holds_foreign_files(out: Path, files: dict[str, str | bytes]) -> bool:
+    """Does ``out`` hold anything but an earlier export's files and build products?"""
+    if not out.is_dir() or not any(out.iterdir()):
+        return False
+    if not is_earlier_export(out):
+        return True
+    known = {Path(name).parts[0] for name in files} | set(GENERATED)
+    return any(p.name not in known for p in out.iterdir())
+
+
+def _swap_in(tmp: Path, out: Path, keep_old: bool = False) -> Path | None:
     """Put the complete folder ``tmp`` in the place of ``out``: a rename onto a missing or
     empty ``out``; else ``out`` is renamed aside, ``tmp`` renamed into place and the old
-    folder removed (put back if the second rename fails)."""
+    folder removed (put back if the second rename fails). ``keep_old``: the old folder is
+    kept beside, as ``OUT.before-export[-K]``, and its path returned (nothing a user put
+    there is deleted)."""
     _fsync_dir(tmp)
     try:
         os.rename(tmp, out)  # atomic when out is missing or an empty folder
         _fsync_dir(out.absolute().parent)
-        return
+        return None
     except OSError as err:
         if not out.is_dir() or out.is_symlink() or err.errno not in (
                 errno.ENOTEMPTY, errno.EEXIST):
             raise OSError(err.errno, f"cannot put the project in place ({err.strerror})",
                           str(out)) from err
-    old = Path(tempfile.mkdtemp(dir=out.absolute().parent, prefix=f".{out.name[:100]}.",
-                                suffix=".old"))
-    os.rmdir(old)
+    if keep_old:
+        old = out.absolute().parent / f"{out.name}.before-export"
+        k = 1
+        while old.exists() or old.is_symlink():
+            k += 1
+            old = out.absolute().parent / f"{out.name}.before-export-{k}"
+    else:
+        old = Path(tempfile.mkdtemp(dir=out.absolute().parent, prefix=f".{out.name[:100]}.",
+                                    suffix=".old"))
+        os.rmdir(old)
     os.rename(out, old)
     try:
         os.rename(tmp, out)
@@ -234,7 +264,10 @@ def _swap_in(tmp: Path, out: Path) -> None:
         raise OSError(err.errno, f"cannot put the project in place ({err.strerror}); the "
                       "earlier one is kept", str(out)) from err
     _fsync_dir(out.absolute().parent)
+    if keep_old:
+        return old
     shutil.rmtree(old, ignore_errors=True)
+    return None
 
 
 def _fsync_dir(folder: Path) -> None:

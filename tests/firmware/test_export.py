@@ -241,3 +241,23 @@ def test_set_out_of_range_is_refused_before_anything_is_written(tmp_path):
     with pytest.raises(ValueError, match=r"threshold_mm=1000000000.0 .*uint16_t.*allowed"):
         _export(tmp_path / "p", "--set", "threshold_mm=1e9")
     assert not (tmp_path / "p").exists()
+
+
+def test_replacing_a_folder_keeps_the_files_no_export_wrote(tmp_path, capsys):
+    """A file a user added to an earlier export, or a folder replaced with ``--force``, is
+    not deleted: the folder as it was is kept beside as ``OUT.before-export``."""
+    out = tmp_path / "fw"
+    assert _export(out) == 0
+    (out / "my_notes.txt").write_text("mine\n")
+    assert _export(out) == 0
+    assert "kept as" in capsys.readouterr().err
+    assert not (out / "my_notes.txt").exists()
+    assert (tmp_path / "fw.before-export" / "my_notes.txt").read_text() == "mine\n"
+    other = tmp_path / "project"
+    other.mkdir()
+    (other / "main.c").write_text("int main(void) { return 0; }\n")
+    assert _export(other, "--force") == 0
+    assert (tmp_path / "project.before-export" / "main.c").read_text().startswith("int main")
+    assert (other / "export.json").is_file()
+    assert _export(out) == 0  # an export with nothing foreign in it: nothing kept
+    assert not (tmp_path / "fw.before-export-2").exists()
