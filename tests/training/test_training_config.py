@@ -104,3 +104,17 @@ def test_shared_reward_terms_add_the_swarm_value_to_every_robot():
     assert np.allclose(r_mixed - r_plain, -2.0 * np.repeat(lost, 10), atol=1e-5)
     with pytest.raises(ValueError, match="shared_reward_weights"):
         tiny_config(shared_reward_weights={"team": 1.0})
+
+
+def test_the_recipes_actor_fits_the_kilobot():
+    """The default recipe is deployable: its actor passes export's flash / RAM check."""
+    import kilo_env
+    from kilo_env.firmware.build import check_network_fits
+
+    base = recipe()
+    env = kilo_env.parallel_env(**base.stage_env_kwargs(0))
+    n_in = env.observation_space(env.possible_agents[0]).shape[0]
+    n_out = int(sum(env.action_space(env.possible_agents[0]).nvec))
+    fit = check_network_fits([n_in, *base.ppo.net_arch, n_out])
+    assert fit.flash_bytes <= 22_864
+    assert base.select_episodes > 0 and base.warm_start_settings()["dagger_rounds"] > 0
