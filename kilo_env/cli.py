@@ -35,6 +35,7 @@ from kilo_env.baselines import POLICY_NAMES as POLICIES
 from kilo_env.baselines.experiments.sweep import path_arg, seed_arg
 from kilo_env.checks import positive_int
 from kilo_env.config import FIELD_CHOICES
+from kilo_env.trust import add_trust_pickle_argument, apply_trust_pickle
 
 MAX_ROBOTS = 100_000
 """Largest ``--robots``: measured about 4 KB of memory per robot (0.4 GB at 100 000, 3.7 GB at
@@ -127,6 +128,7 @@ def build_parser() -> argparse.ArgumentParser:
         "units 0..1023, errors divided by the field's variance over the ROI, time in 1 s "
         "control steps.",
     )
+    add_trust_pickle_argument(ev)
     ev.add_argument("--policy", default="paper", type=_policy_name,
                     help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
     ev.add_argument("--t-sw", type=positive_int, default=80, metavar="N",
@@ -205,6 +207,7 @@ def _add_no_progress(p: argparse.ArgumentParser) -> None:
 
 
 def _add_episode_arguments(p: argparse.ArgumentParser) -> None:
+    add_trust_pickle_argument(p)
     p.add_argument("--policy", default="paper", type=_policy_name,
                    help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
     p.add_argument("--t-sw", type=positive_int, default=80, metavar="N",
@@ -391,6 +394,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _dispatch(args: argparse.Namespace) -> int:
     check_arguments(args)
+    apply_trust_pickle(args)
     if args.command == "run":
         return run_episode(args)
     if args.command == "render":

@@ -81,11 +81,15 @@ class CheckpointState:
 
 def save_model(model: PPO, normalize: VecNormalize | None, model_path: Path,
                normalize_path: Path) -> None:
-    """Write the model and the VecNormalize statistics, each atomically."""
+    """Write the model and the VecNormalize statistics, each atomically, then the policy as
+    data beside them (:mod:`kilo_env.training.policy_data`: what ``ppo:DIR`` loads)."""
+    from kilo_env.training.policy_data import write_policy_data
+
     with atomic_path(model_path) as tmp:
         model.save(tmp)
     if normalize is not None:
         save_normalize(normalize, normalize_path)
+    write_policy_data(model, normalize, model_path)
 
 
 def save_normalize(normalize: VecNormalize, path: Path) -> None:

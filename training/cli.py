@@ -20,6 +20,7 @@ from typing import Any
 
 from kilo_env.checks import int_at_least, positive_int, seed_arg
 from kilo_env.config import FIELD_CHOICES
+from kilo_env.trust import add_trust_pickle_argument, apply_trust_pickle
 
 
 # ---------------------------------------------------------------------------------- train
@@ -54,6 +55,7 @@ def _add_run_flags(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     parser.add_argument("--threads", type=positive_int, default=None,
                         help="torch threads (default 1: fastest on 2 shared cores)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_trust_pickle_argument(parser)
     return parser
 
 
@@ -123,6 +125,7 @@ def _missing_extra(what: str, err: ImportError) -> int:
 
 
 def run_train(args: argparse.Namespace) -> int:
+    apply_trust_pickle(args)
     try:
         from kilo_env.training.train import TrainingInterrupted, train
     except ImportError as err:
@@ -193,6 +196,7 @@ def add_rllib_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
 
 def run_rllib_train(args: argparse.Namespace) -> int:
     """``kilo-env train --backend rllib``: the same flags and config as the SB3 path."""
+    apply_trust_pickle(args)
     from kilo_env.training.rllib_backend import TrainingInterruptedRLlib, train_rllib
 
     try:
@@ -263,10 +267,12 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
     parser.add_argument("--workers", type=positive_int, default=None, metavar="N",
                         help="with --suite: parallel worker processes (default: all local "
                         "cores; 1 runs in this process)")
+    add_trust_pickle_argument(parser)
     return parser
 
 
 def run_compare(args: argparse.Namespace) -> int:
+    apply_trust_pickle(args)
     try:
         return _run_compare(args)
     except ImportError as err:  # a ppo:PATH model without the training extra
@@ -348,6 +354,7 @@ def add_protocol_arguments(subparsers: Any) -> argparse.ArgumentParser:
     tr.add_argument("--out", type=Path, required=True, metavar="DIR",
                     help="folder of the seed runs (DIR/seed0, DIR/seed1, ...)")
     _add_run_flags(tr)
+    add_trust_pickle_argument(tr)
     ev = sub.add_parser(
         "evaluate", help="mean, IQM and probability of improvement with 95 %% intervals",
         description="Play every policy on the fixed episodes of a suite and report per policy "
@@ -361,6 +368,7 @@ def add_protocol_arguments(subparsers: Any) -> argparse.ArgumentParser:
     ev.add_argument("--suite", action="append", default=None, metavar="NAME",
                     help="paper, train or test (repeat or 'paper,test' for several; "
                     "default test)")
+    add_trust_pickle_argument(ev)
     ev.add_argument("--policy", action="append", default=None, metavar="NAME[:K=V,...]",
                     help="a scripted policy with its keywords, e.g. paper, paper:variant=text, "
                     "individual:t_sw=80 (repeatable; default paper and paper:variant=text)")
@@ -414,6 +422,7 @@ def check_protocol_arguments(args: argparse.Namespace) -> None:
 def run_protocol(args: argparse.Namespace) -> int:
     """``kilo-env protocol train`` / ``evaluate``; ValueError (one line, exit 2) for bad
     input."""
+    apply_trust_pickle(args)
     check_protocol_arguments(args)
     if args.protocol_command == "train":
         return _protocol_train(args)

@@ -17,6 +17,7 @@ import os
 import re
 import warnings
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -37,8 +38,11 @@ from kilo_env.training.common import (
     transform_observations,
 )
 from kilo_env.training.config import SAMPLING_MODES, TrainConfig
+from kilo_env.training.policy_data import data_paths, load_policy_data
+from kilo_env.trust import TRUST_ENV, trust_pickle_enabled
 
-__all__ = ["SAMPLING_MODES", "PPOPolicy", "normalize_path_of", "resolve_run_files"]
+__all__ = ["SAMPLING_MODES", "TRUST_ENV", "PPOPolicy", "normalize_path_of", "resolve_run_files",
+           "trust_pickle_enabled"]
 
 SAMPLING_STREAM = 0x5A
 """Seed stream of a policy's action sampling (its own generator, seeded by ``reset``)."""
@@ -123,20 +127,26 @@ class PPOPolicy(SavedPolicy):
         torch_threads: sets torch's (process-wide) thread count; default 1, because on a swarm's
             small batch more threads only add contention (7x slower on 2 busy cores); None
             leaves it alone.
+        trust_pickle: a run without the data-only policy (``policy.json`` / ``.npz``,
+            :mod:`kilo_env.training.policy_data`) is loaded from its pickles only if True
+            (default: the ``KILO_ENV_TRUST_PICKLE`` environment variable is ``1``); never
+            for files you did not make yourself: unpickling runs their code.
     """
 
     @classmethod
     def loaded_files(cls, path: str | os.PathLike) -> list[Path]:
-        """The model ``.zip``, the VecNormalize ``.pkl`` beside it and the ``config.json``
-        it is read with (both places one is looked for, if there is none)."""
+        """The policy data (``policy.json`` / ``.npz``), the model ``.zip``, the VecNormalize
+        ``.pkl`` beside it and the ``config.json`` it is read with (both places one is looked
+        for, if there is none)."""
         model, _, config = resolve_run_files(path)
         configs = [config] if config is not None else [model.parent / CONFIG_FILE,
                                                        model.parent.parent / CONFIG_FILE]
-        return [model, normalize_path_of(model), *configs]
+        return [*data_paths(model), model, normalize_path_of(model), *configs]
 
     def __init__(self, path: str | os.PathLike, layout: ObservationLayout | None = None,
                  horizon_s: float | None = None, deterministic: bool | None = None,
-                 torch_threads: int | None = 1, sampling: str | None = None):
+                 torch_threads: int | None = 1, sampling: str | None = None,
+                 trust_pickle: bool | None = None):
         try:
             import stable_baselines3  # noqa: F401
             import torch
@@ -158,12 +168,34 @@ class PPOPolicy(SavedPolicy):
                 f"{model_path} was trained on normalised observations (norm_obs), and without "
                 "the statistics it would act on observations it never saw; copy the .pkl "
                 "beside the model")
-        self.model = load_model(model_path)
-        if norm_path is None and cfg is None:
-            warnings.warn(f"no {CONFIG_FILE} and no {NORMALIZE_FILE} beside {model_path}: "
-                          "running the model on unnormalised observations (right only if it "
-                          "was trained without VecNormalize)", stacklevel=3)
-        self.normalize = load_normalize_stats(norm_path) if norm_path is not None else None
+        data_json = data_paths(model_path)[0]
+        if data_json.is_file():  # the data-only policy: no pickle is read
+            data = load_policy_data(data_json)
+            self.model = SimpleNamespace(policy=data.policy,
+                                         observation_space=data.observation_space,
+                                         action_space=data.action_space)
+            self.normalize = data.normalize
+            if self.normalize is None and cfg is not None and cfg.norm_obs:
+                raise ValueError(f"{data_json} holds no normalisation statistics, but "
+                                 f"{config_path} says the model was trained on normalised "
+                                 "observations (norm_obs)")
+            self.loaded_pickles = False
+        else:
+            if not trust_pickle_enabled(trust_pickle):
+                raise ValueError(
+                    f"{model_path} has no data-only policy ({data_json.name} and its .npz, "
+                    "written by kilo-env train since issue 19); loading the .zip and the "
+                    ".pkl beside it unpickles them, which runs any code their author put "
+                    "in: only for files you trust, pass --trust-pickle (trust_pickle=True, "
+                    f"or {TRUST_ENV}=1)")
+            self.model = load_model(model_path)
+            if norm_path is None and cfg is None:
+                warnings.warn(f"no {CONFIG_FILE} and no {NORMALIZE_FILE} beside {model_path}: "
+                              "running the model on unnormalised observations (right only if "
+                              "it was trained without VecNormalize)", stacklevel=3)
+            self.normalize = (load_normalize_stats(norm_path) if norm_path is not None
+                              else None)
+            self.loaded_pickles = True
         obs_space = self.model.observation_space
         if getattr(obs_space, "shape", None) is None or len(obs_space.shape) != 1:
             raise ValueError(f"{model_path} takes observations of shape "

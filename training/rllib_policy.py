@@ -24,6 +24,7 @@ import numpy as np
 from kilo_env.baselines.policy import check_observations
 from kilo_env.observation import ObservationLayout
 from kilo_env.training.policy import SavedPolicy, check_n_agents
+from kilo_env.trust import TRUST_ENV, trust_pickle_enabled
 
 __all__ = ["RLlibPolicy", "resolve_rllib_checkpoint"]
 
@@ -95,6 +96,12 @@ class RLlibPolicy(SavedPolicy):
         if torch_threads is not None:
             torch.set_num_threads(int(torch_threads))
         ckpt, config_path = resolve_rllib_checkpoint(path)
+        if not trust_pickle_enabled():
+            raise ValueError(
+                f"{ckpt} is an RLlib checkpoint: its module and connector states are "
+                "pickles, and unpickling runs any code their author put in them (RLlib "
+                "checkpoints have no data-only form in kilo_env yet); only for a checkpoint "
+                f"you trust, pass --trust-pickle ({TRUST_ENV}=1)")
         self.path = ckpt
         self.module = RLModule.from_checkpoint(
             ckpt / "learner_group" / "learner" / "rl_module" / MODULE_ID)

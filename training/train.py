@@ -73,6 +73,7 @@ from kilo_env.training.checkpoint import (
 from kilo_env.training.common import WallClock, notice
 from kilo_env.training.config import Stage, TrainConfig, check_resume_config
 from kilo_env.training.envs import make_stage_env
+from kilo_env.trust import TRUST_ENV, trust_pickle_enabled
 
 
 class TrainingInterrupted(Exception):
@@ -448,6 +449,12 @@ def _new_or_resumed(config: TrainConfig, env: VecNormalize, state: CheckpointSta
     if state is None:
         return build_model(config, env)
     ckpt = run_dir / CHECKPOINT_DIR
+    if not trust_pickle_enabled():
+        raise ValueError(
+            f"resuming loads {ckpt / state.model} and {ckpt / state.vecnormalize}, which are "
+            "pickles (SB3's optimiser state has no data-only form): unpickling runs any code "
+            "their author put in them; for a run of your own pass --trust-pickle "
+            f"({TRUST_ENV}=1)")
     stats = load_normalize_stats(ckpt / state.vecnormalize)
     env.obs_rms, env.ret_rms = stats.obs_rms, stats.ret_rms
     model = load_model(ckpt / state.model, env=env)

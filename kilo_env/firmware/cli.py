@@ -19,6 +19,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from kilo_env.trust import add_trust_pickle_argument, apply_trust_pickle
+
 __all__ = ["add_export_parser", "main", "run_export"]
 
 
@@ -52,6 +54,7 @@ def add_export_parser(subparsers: Any) -> argparse.ArgumentParser:
     p.add_argument("--check", action="store_true",
                    help="also build the project for the host and for the ATmega328P (without "
                    "kilolib) and print the sizes")
+    add_trust_pickle_argument(p)
     p.add_argument("--replay", type=int, default=0, metavar="EPISODES",
                    help="with --check: record EPISODES seeded episodes (seeds 0, 1, ...) of "
                    "the policy on its env and replay every robot's observations through the "
@@ -89,6 +92,7 @@ def _overrides(pairs: Sequence[str]) -> dict[str, Any]:
 
 def run_export(args: argparse.Namespace) -> int:
     """Export; 0 on success (ValueError for a bad policy or setting)."""
+    apply_trust_pickle(args)
     from kilo_env.firmware.export import export_policy
 
     overrides = _overrides(args.set)

@@ -44,3 +44,13 @@ def tiny_config(total_steps: int = 1280, seed: int = 0, **overrides) -> TrainCon
 @pytest.fixture
 def tiny():
     return tiny_config
+
+
+@pytest.fixture(autouse=True)
+def _trust_own_pickles(monkeypatch):
+    """The training tests resume runs they made themselves, which loads pickles: they opt in
+    (``--trust-pickle``) as a user would for their own run. The tests of the default path
+    (``test_policy_data.py``) remove the opt-in."""
+    from kilo_env.trust import TRUST_ENV
+
+    monkeypatch.setenv(TRUST_ENV, "1")

@@ -322,6 +322,11 @@ def test_foreign_or_damaged_files_are_clear_errors(small_run, tmp_path):
     for bad in (tmp_path / "other.zip", tmp_path / "garbage.zip"):
         with pytest.raises(ValueError, match=re.escape(f"{bad} is not a stable-baselines3")):
             make_policy(f"ppo:{bad}")
+    (run / "policy.json").write_text("{oops")  # the data-only form is what ppo:DIR reads
+    with pytest.raises(ValueError, match=re.escape(f"{run / 'policy.json'} is not a kilo_env")):
+        make_policy(f"ppo:{run}")
+    for name in ("policy.json", "policy.npz"):  # a run from before it: the pickles (trusted)
+        (run / name).unlink()
     (run / "vecnormalize.pkl").write_bytes(b"\x80\x04 broken pickle")
     with pytest.raises(ValueError,
                        match=re.escape(f"{run / 'vecnormalize.pkl'} is not a VecNormalize")):
