@@ -158,3 +158,21 @@ def test_every_checkpoint_has_its_data_form(run):
         js, npz = data_paths(model)
         assert js.is_file() and npz.is_file()
         assert json.loads(js.read_text())["npz"] == npz.name
+
+
+def test_an_old_run_is_converted_only_with_the_opt_in(run, tmp_path, untrusted, capsys):
+    from kilo_env.training.policy_data import main
+
+    old = tmp_path / "old"
+    shutil.copytree(run, old)
+    for path in [*old.glob("policy*"), *(old / "checkpoints").glob("policy_*")]:
+        path.unlink()
+    with pytest.raises(SystemExit) as info:
+        main([str(old)])
+    assert info.value.code == 2 and "--trust-pickle" in capsys.readouterr().err
+    assert main([str(old), "--trust-pickle"]) == 0
+    for a, b in ((run / "policy.npz", old / "policy.npz"),):
+        with np.load(a) as x, np.load(b) as y:
+            assert all(np.array_equal(x[k], y[k]) for k in x.files)
+    assert len(list((old / "checkpoints").glob("policy_*.json"))) == len(
+        list((old / "checkpoints").glob("model_*.zip")))
