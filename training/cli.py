@@ -156,11 +156,11 @@ def run_training(start, interrupted: type[BaseException], out, done) -> int:
     try:
         written = start()
     except interrupted as stop:
-        print(f"kilo-env train: {stop}; continue with --resume --out {out}", file=sys.stderr)
+        print(f"kilo-env train: {stop}; continue with --resume --trust-pickle --out {out}", file=sys.stderr)
         return 130
     except KeyboardInterrupt:
         print(f"kilo-env train: interrupted; the newest complete checkpoint is kept; continue "
-              f"with --resume --out {out}", file=sys.stderr)
+              f"with --resume --trust-pickle --out {out}", file=sys.stderr)
         return 130
     except (ValueError, TypeError) as err:
         print(f"kilo-env train: error: {err}", file=sys.stderr)
