@@ -156,7 +156,8 @@ def run_training(start, interrupted: type[BaseException], out, done) -> int:
     try:
         written = start()
     except interrupted as stop:
-        print(f"kilo-env train: {stop}; continue with --resume --trust-pickle --out {out}", file=sys.stderr)
+        print(f"kilo-env train: {stop}; continue with --resume --trust-pickle --out {out}",
+              file=sys.stderr)
         return 130
     except KeyboardInterrupt:
         print(f"kilo-env train: interrupted; the newest complete checkpoint is kept; continue "

@@ -161,7 +161,7 @@ def test_every_checkpoint_has_its_data_form(run):
 
 
 def test_an_old_run_is_converted_only_with_the_opt_in(run, tmp_path, untrusted, capsys):
-    from kilo_env.training.policy_data import main
+    from kilo_env.training.convert import main
 
     old = tmp_path / "old"
     shutil.copytree(run, old)
