@@ -694,6 +694,8 @@ def _write_summary_picture(frame: np.ndarray, rows: list[dict[str, float]], path
 
         with atomic_write(path, "wb") as fh:
             Image.fromarray(frame).save(fh, format="PNG")
+        print(f"kilo-env run: {path} holds the final frame only: its error-curve panel needs "
+              "matplotlib (pip install 'kilo_env[plots]')", file=sys.stderr)
         return path
     t = np.array([r["time_s"] for r in rows])
     fig, (ax_img, ax_err) = plt.subplots(1, 2, figsize=(11, 4.6))

@@ -28,6 +28,20 @@ def test_run_writes_gif_picture_and_metrics(tmp_path, capsys):
     assert sorted(p.name for p in out.iterdir()) == ["episode.gif", "final.png", "metrics.csv"]
 
 
+def test_run_without_matplotlib_says_what_final_png_lacks(tmp_path, capsys, monkeypatch):
+    """``sys.modules[name] = None`` makes ``import name`` fail as if it were not installed."""
+    for name in [m for m in sys.modules if m == "matplotlib" or m.startswith("matplotlib.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    out = tmp_path / "o"
+    assert main(["run", "--robots", "6", "--steps", "4", "--policy", "random",
+                 "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "final.png holds the final frame only" in err and "kilo_env[plots]" in err
+    assert sum("matplotlib" in line for line in err.splitlines()) == 1
+    assert (out / "final.png").is_file()
+
+
 @pytest.mark.parametrize("args", [["run", "--robots", "0"], ["run", "--field", "nope"],
                                   ["run", "--steps", "x"], []])
 def test_bad_arguments_exit_with_usage_error(args):

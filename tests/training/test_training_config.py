@@ -118,3 +118,15 @@ def test_the_recipes_actor_fits_the_kilobot():
     fit = check_network_fits([n_in, *base.ppo.net_arch, n_out])
     assert fit.flash_bytes <= 22_864
     assert base.select_episodes > 0 and base.warm_start_settings()["dagger_rounds"] > 0
+
+
+def test_a_config_file_replaces_the_recipe_it_is_not_merged(tmp_path):
+    """docs/TRAINING.md: a key the file leaves out takes TrainConfig's default."""
+    from kilo_env.training.config import TrainConfig
+
+    (tmp_path / "few.json").write_text('{"total_steps": 1000}')
+    cfg = config_from_args(parse("--out", str(tmp_path / "r"), "--config",
+                                 str(tmp_path / "few.json")))
+    assert cfg.total_steps == 1000
+    assert cfg.warm_start == TrainConfig().warm_start == {} != recipe().warm_start
+    assert cfg.env == TrainConfig().env
