@@ -16,8 +16,11 @@ library matches numpy's, as on the machines tested). Results never depend on the
 from __future__ import annotations
 
 import os
+import sys
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -42,6 +45,27 @@ except ImportError:  # pragma: no cover
 
     prange = range
 
+
+
+_COMPILE_NOTICE = ("kilo_env: compiling the simulation's kernels (first run on this "
+                   "machine, about a minute on 2 cores; cached for later runs)")
+_noticed = False
+
+
+def compile_notice(stream: Any = None) -> bool:
+    """Print one line (to stderr) the first time in a process the numba backend is used while
+    kilo_env's kernel cache is empty, so a first run does not look hung; True if printed.
+    The cache is where numba keeps it: ``NUMBA_CACHE_DIR`` or the package's ``__pycache__``."""
+    global _noticed
+    if _noticed or not HAVE_NUMBA:
+        return False
+    _noticed = True
+    package = Path(__file__).resolve().parent
+    root = Path(os.environ["NUMBA_CACHE_DIR"]) if os.environ.get("NUMBA_CACHE_DIR") else package
+    if any(root.rglob("*.nbi")):
+        return False
+    print(_COMPILE_NOTICE, file=stream or sys.stderr, flush=True)
+    return True
 
 
 def _check(name: str) -> str:

@@ -352,3 +352,24 @@ def test_bench_arguments_and_summary_without_timing():
                                                          True]
     assert rows["env 1x40 (PettingZoo API)"]["ratio"] == pytest.approx(2.0)
     assert rows["1 swarm x 10"]["ratio"] == pytest.approx(2.0)
+
+
+def test_a_cold_kernel_cache_gets_one_notice(tmp_path, monkeypatch):
+    """The first numba use in a process with an empty kernel cache prints one line (the
+    first run compiles for about a minute and would look hung); a warm cache prints none."""
+    import io
+
+    from kilo_env import backend
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    monkeypatch.setattr(backend, "_noticed", False)
+    out = io.StringIO()
+    assert backend.compile_notice(out) is backend.HAVE_NUMBA
+    assert backend.compile_notice(out) is False  # once per process
+    if backend.HAVE_NUMBA:
+        assert out.getvalue().count("compiling the simulation's kernels") == 1
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "core.step-1.py311.nbi").write_bytes(b"")
+    monkeypatch.setattr(backend, "_noticed", False)
+    warm = io.StringIO()
+    assert backend.compile_notice(warm) is False and warm.getvalue() == ""
