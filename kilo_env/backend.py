@@ -55,9 +55,11 @@ _noticed = False
 def compile_notice(stream: Any = None) -> bool:
     """Print one line (to stderr) the first time in a process the numba backend is used while
     kilo_env's kernel cache is empty, so a first run does not look hung; True if printed.
-    The cache is where numba keeps it: ``NUMBA_CACHE_DIR`` or the package's ``__pycache__``."""
+    The cache is where numba keeps it: ``NUMBA_CACHE_DIR`` or the package's ``__pycache__``.
+    Silent while pytest runs a test (``PYTEST_CURRENT_TEST``), where tests assert on stderr,
+    unless ``stream`` is given."""
     global _noticed
-    if _noticed or not HAVE_NUMBA:
+    if _noticed or not HAVE_NUMBA or (stream is None and "PYTEST_CURRENT_TEST" in os.environ):
         return False
     _noticed = True
     package = Path(__file__).resolve().parent
