@@ -38,7 +38,10 @@ DATA = {"firmware": "figures/summary_full.json", "text": "figures/text/summary_f
         "suite_train": "figures/scripted/suite_train.json",
         "suite_test": "figures/scripted/suite_test.json",
         "firmware_fig5_csv": "figures/fig5_radial_timeseries.csv",
-        "text_fig5_csv": "figures/text/fig5_radial_timeseries.csv"}
+        "text_fig5_csv": "figures/text/fig5_radial_timeseries.csv",
+        "protocol_test": "protocol/recipe/protocol_test.json",
+        "protocol_train": "protocol/recipe/protocol_train.json",
+        "protocol_paper": "protocol/recipe/protocol_paper.json"}
 """Where the data live, relative to ``docs/``."""
 VARIANT_NAMES = ("firmware", "text")
 
@@ -196,6 +199,26 @@ def _scripted(d: dict[str, Any]) -> str:
     return _table(rows)
 
 
+def _interval(point: float | None, ci: list[float] | None) -> str:
+    if point is None:
+        return "(reference)"
+    return f"{point:.3f} [{ci[0]:.3f}, {ci[1]:.3f}]"
+
+
+def _protocol(d: dict[str, Any]) -> str:
+    """The learned and scripted policies with the protocol's statistics on every suite
+    (``kilo-env protocol evaluate``'s JSON): mean, IQM and PoI with their 95 % intervals."""
+    rows = [("suite", "policy", "runs", "n / field", "mean", "IQM", "PoI vs reference")]
+    for suite in ("test", "train", "paper"):
+        res = d[f"protocol_{suite}"]
+        for label, st in res["stats"].items():
+            rows.append((suite, label + (" (ref.)" if label == res["reference"] else ""),
+                         str(st["runs"]), str(st["samples_per_field"]),
+                         _interval(st["mean"], st["mean_ci"]),
+                         _interval(st["iqm"], st["iqm_ci"]), _interval(st["poi"], st["poi_ci"])))
+    return _table(rows)
+
+
 def _table(rows: list[tuple[str, ...]]) -> str:
     head, *body = rows
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -218,6 +241,7 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "sensitivity": _sensitivity,
     "scripted": _scripted,
     "radio": _radio,
+    "protocol": _protocol,
 }
 """One table per block name."""
 
