@@ -182,8 +182,18 @@ class PPOSettings:
             raise TypeError(f"{name}.net_arch must be a list of layer sizes, got {arch!r}")
         if not arch:
             raise ValueError(f"{name}.net_arch must list at least one hidden layer, got []")
-        self.net_arch = [_int(f"{name}.net_arch[{i}]", n, 1) for i, n in enumerate(arch)]
+        if len(arch) > MAX_HIDDEN_LAYERS:
+            raise ValueError(f"{name}.net_arch has {len(arch)} hidden layers; at most "
+                             f"{MAX_HIDDEN_LAYERS} (a per-robot controller; a Kilobot holds "
+                             "two layers of at most 84 units, docs/FIRMWARE.md)")
+        self.net_arch = [_int(f"{name}.net_arch[{i}]", n, 1, MAX_LAYER_WIDTH)
+                         for i, n in enumerate(arch)]
 
+
+MAX_LAYER_WIDTH = 4096
+"""Widest hidden layer ``net_arch`` accepts: 4096 x 4096 float32 weights are already 64 MB
+per layer for a controller of one robot's 75 inputs (the Kilobot holds 84 units)."""
+MAX_HIDDEN_LAYERS = 8
 
 WARM_START_KEYS = ("teacher", "rounds", "epochs", "learning_rate", "n_robots", "max_cycles",
                    "dagger_rounds", "dagger_epochs", "teacher_kwargs")
