@@ -545,8 +545,15 @@ class _Cache:
         from kilo_env.atomic import atomic_write
 
         self.root.mkdir(parents=True, exist_ok=True)
-        with atomic_write(self._path(task)) as fh:
-            json.dump({"task": encode(task), "result": encode(result)}, fh)
+        path = self._path(task)
+        try:
+            with atomic_write(path) as fh:
+                json.dump({"task": encode(task), "result": encode(result)}, fh)
+        except OSError as err:
+            if err.filename is not None:
+                raise
+            raise OSError(err.errno, f"cannot cache a finished episode ({err.strerror or err})",
+                          str(path)) from err
 
 
 def _ignore(path: Path, why: str) -> None:

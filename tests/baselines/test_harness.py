@@ -85,3 +85,36 @@ def test_summarise_a_metric_only_some_episodes_reach(recwarn):
     assert summarise([{"t": math.inf}, {"t": math.inf}])["t"]["std"] == 0.0
     assert summarise([{"t": 1.0}, {"t": 3.0}])["t"]["std"] == 1.0
     assert not [w for w in recwarn if issubclass(w.category, RuntimeWarning)]
+
+
+def test_evaluate_writes_its_two_files_as_one_unit(tmp_path):
+    """A full disk (a file-size limit here) while ``evaluate --seed 1`` writes into the
+    folder of a seed-0 run: one line naming the file, and seed 0's pair is left as it was."""
+    import os
+    import subprocess
+    import sys
+    import textwrap
+
+    out = tmp_path / "ev"
+    args = ["evaluate", "--policy", "random", "--robots", "6", "--episodes", "2",
+            "--max-cycles", "40", "--out", str(out)]
+    assert main([*args, "--seed", "0"]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    cache = tmp_path / "cache"  # seed 1's episodes, played once: the limited run only writes
+    assert main([*args[:-1], str(tmp_path / "elsewhere"), "--seed", "1", "--cache-dir",
+                 str(cache)]) == 0
+    args += ["--cache-dir", str(cache)]
+    limit = (out / "timeseries.csv").stat().st_size // 2  # the CSV cannot be written again
+    code = textwrap.dedent(f"""
+        import resource, signal
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, ({limit}, resource.RLIM_INFINITY))
+        from kilo_env.cli import main
+        main({[*args, "--seed", "1", "--no-progress"]!r})
+        """)
+    env = dict(os.environ, PYTHONDONTWRITEBYTECODE="1")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env=env, timeout=300)
+    assert proc.returncode == 1, proc.stderr
+    assert str(out / "timeseries.csv") in proc.stderr and "Traceback" not in proc.stderr
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
