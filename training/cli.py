@@ -378,6 +378,10 @@ def add_protocol_arguments(subparsers: Any) -> argparse.ArgumentParser:
                     "seeds as runs), a run directory or a model .zip (repeatable); labelled "
                     "as in compare: ppo(NAME), with as many last parts of the path as tell "
                     "two apart")
+    ev.add_argument("--ppo-sampling", default=None, choices=("none", "motion", "all"),
+                    help="how the --ppo policies act (default: each run's deploy_sampling); "
+                    "'none' is what the firmware export runs (the most likely action of "
+                    "every part); the label gets [MODE]")
     ev.add_argument("--reference", default="paper", metavar="LABEL",
                     help="the policy the probability of improvement is against (default "
                     "paper, the firmware variant; added if not given)")
@@ -464,8 +468,8 @@ def _protocol_evaluate(args: argparse.Namespace) -> int:
     policies = [parse_policy(t) for t in texts]
     from kilo_env.training.compare import ppo_labels
 
-    policies += [ppo_runs(p, label) for p, label in zip(args.ppo, ppo_labels(args.ppo),
-                                                         strict=True)]
+    policies += [ppo_runs(p, label, args.ppo_sampling)
+                 for p, label in zip(args.ppo, ppo_labels(args.ppo), strict=True)]
     labels = [p.label for p in policies]
     if len(set(labels)) != len(labels):
         raise ValueError(f"each policy may be given once, got {labels}")

@@ -263,22 +263,33 @@ def seed_dirs(path: str | os.PathLike) -> list[tuple[int, Path]]:
     return sorted(found)
 
 
-def ppo_runs(path: str | os.PathLike, label: str | None = None) -> PolicyRuns:
+def ppo_runs(path: str | os.PathLike, label: str | None = None,
+             sampling: str | None = None) -> PolicyRuns:
     """A PPO policy: a multi-seed directory (``DIR/seed<S>/model.zip``: one run per seed) or
-    one run directory / model ``.zip``. ValueError when it holds no model, or a seed folder
-    has no final model yet (finish it with ``kilo-env protocol train``)."""
+    one run directory / model ``.zip``. ``sampling``: how it acts (``PPOPolicy``'s
+    ``sampling``; None: the run's ``deploy_sampling``), added to the label as ``[MODE]``.
+    ValueError when it holds no model, or a seed folder has no final model yet (finish it
+    with ``kilo-env protocol train``)."""
     path = Path(path)
     label = label or f"ppo({path.name or path})"
+    kw: tuple[tuple[str, Any], ...] = ()
+    if sampling is not None:
+        from kilo_env.training.config import SAMPLING_MODES
+
+        if sampling not in SAMPLING_MODES:
+            raise ValueError(f"--ppo-sampling must be one of {SAMPLING_MODES}, got "
+                             f"{sampling!r}")
+        label, kw = f"{label}[{sampling}]", (("sampling", sampling),)
     seeds = seed_dirs(path)
     if seeds:
         missing = [str(d) for _, d in seeds if not (d / "model.zip").is_file()]
         if missing:
             raise ValueError(f"--ppo {path}: {', '.join(missing)} has no model.zip yet (a "
                              "seed not finished: rerun kilo-env protocol train)")
-        return PolicyRuns(label, tuple((f"seed{s}", f"ppo:{d}", ()) for s, d in seeds))
+        return PolicyRuns(label, tuple((f"seed{s}", f"ppo:{d}", kw) for s, d in seeds))
     if (path.is_dir() and (path / "model.zip").is_file()) or (path.is_file()
                                                               and path.suffix == ".zip"):
-        return PolicyRuns(label, (("-", f"ppo:{path}", ()),))
+        return PolicyRuns(label, (("-", f"ppo:{path}", kw),))
     raise ValueError(f"--ppo {path}: no PPO model (expected DIR/seed<S>/model.zip, "
                      "DIR/model.zip or a model .zip)")
 

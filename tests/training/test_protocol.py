@@ -145,3 +145,21 @@ def test_protocol_evaluate_refuses_bad_input(seed_runs, tmp_path, capsys):
         code, _, err = _cli(capsys, *base, *extra)
         assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
     assert not (tmp_path / "o").exists()
+
+
+def test_ppo_sampling_picks_how_the_runs_act(seed_runs, tmp_path, capsys):
+    """``--ppo-sampling none`` scores the runs as the firmware export acts (most likely
+    action of every part): its own label, the mode in every run's keywords."""
+    runs = ppo_runs(seed_runs, sampling="none")
+    assert runs.label.endswith("[none]")
+    assert all(dict(kw) == {"sampling": "none"} for _, _, kw in runs.runs)
+    with pytest.raises(ValueError, match="--ppo-sampling"):
+        ppo_runs(seed_runs, sampling="greedy")
+    out = tmp_path / "p"
+    code, text, err = _cli(
+        capsys, "protocol", "evaluate", "--suite", "paper", "--fields", "radial",
+        "--policy", "paper", "--ppo", str(seed_runs), "--ppo-sampling", "none",
+        "--episodes", "5", "--max-cycles", "10", "--robots", "10", "--workers", "1",
+        "--reps", "200", "--out", str(out), "--no-progress")
+    assert code == 0, err
+    assert f"| ppo({seed_runs.name})[none] " in (out / "protocol_paper.md").read_text()
