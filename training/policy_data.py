@@ -223,3 +223,21 @@ def load_policy_data(json_path: Path) -> PolicyData:
         normalize = NormStats(_Rms(mean, var), eps, clip, flag)
     return PolicyData(policy, obs_space, act_space, normalize, (json_path, npz_path))
 
+
+
+def copy_policy_data(source_model: Path, target_model: Path) -> tuple[Path, Path]:
+    """The policy data of ``source_model`` (e.g. a checkpoint's ``policy_<steps>.*``) as that
+    of ``target_model`` (``policy.json`` / ``.npz``): the weights' bytes copied, the JSON
+    rewritten to name its new npz (the hash is the same), the npz first, each atomically.
+    ValueError if the source's files are not a valid policy."""
+    src_json, src_npz = data_paths(Path(source_model))
+    load_policy_data(src_json)  # checks the source (hash, tensors) before anything is written
+    dst_json, dst_npz = data_paths(Path(target_model))
+    meta = json.loads(src_json.read_text(encoding="utf-8"))
+    meta["npz"] = dst_npz.name
+    with atomic_write(dst_npz, "wb") as fh:
+        fh.write(src_npz.read_bytes())
+    with atomic_write(dst_json) as fh:
+        json.dump(meta, fh)
+        fh.write("\n")
+    return dst_json, dst_npz

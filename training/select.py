@@ -24,6 +24,7 @@ from kilo_env.training.checkpoint import (
 )
 from kilo_env.training.common import notice
 from kilo_env.training.policy import normalize_path_of
+from kilo_env.training.policy_data import copy_policy_data, data_paths
 
 __all__ = ["SELECT_FILE", "SELECT_SEED", "SELECT_SUITE", "candidates", "select_checkpoint"]
 
@@ -52,7 +53,8 @@ def select_checkpoint(run_dir: Path, episodes: int, max_cycles: int | None = Non
     """Score every checkpoint of ``run_dir`` on :data:`SELECT_SUITE` (``episodes`` per
     field of ``max_cycles`` steps, default the suite's; evaluation seed :data:`SELECT_SEED`),
     copy the best one's model and statistics onto
-    ``DIR/model.zip`` / ``DIR/vecnormalize.pkl`` (atomically) and return the report (also
+    ``DIR/model.zip`` / ``DIR/vecnormalize.pkl`` and its policy data onto ``DIR/policy.json``
+    / ``.npz`` (each atomically) and return the report (also
     written by the caller): ``{"suite", "episodes", "seed", "scores": {steps: score},
     "selected_steps", "selected": file name}``. ValueError if there is no checkpoint."""
     from kilo_env.baselines.experiments.suites import PolicySpec, run_suites, suite
@@ -68,6 +70,8 @@ def select_checkpoint(run_dir: Path, episodes: int, max_cycles: int | None = Non
     best_steps, best = min(found, key=lambda c: (scores[c[0]], -c[0]))
     copy_atomic(best, Path(run_dir) / MODEL_FILE)
     copy_atomic(normalize_path_of(best), Path(run_dir) / NORMALIZE_FILE)
+    if data_paths(best)[0].is_file():  # what ppo:DIR reads
+        copy_policy_data(best, Path(run_dir) / MODEL_FILE)
     notice(f"checkpoint selection on the {SELECT_SUITE} suite ({episodes} episodes per "
            f"field): {best.name} at {best_steps:,} agent-steps, mean spatial E_A "
            f"{scores[best_steps]:.3f} (last checkpoint {scores[found[-1][0]]:.3f})")

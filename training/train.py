@@ -73,6 +73,7 @@ from kilo_env.training.checkpoint import (
 from kilo_env.training.common import WallClock, notice
 from kilo_env.training.config import Stage, TrainConfig, check_resume_config
 from kilo_env.training.envs import make_stage_env
+from kilo_env.training.policy_data import copy_policy_data, data_paths
 from kilo_env.trust import TRUST_ENV, trust_pickle_enabled
 
 
@@ -275,6 +276,8 @@ def _already_done(config: TrainConfig, saved: TrainConfig, run_dir: Path,
             f"{saved.total_steps:,})")
     copy_atomic(ckpt / state.model, final)
     copy_atomic(ckpt / state.vecnormalize, run_dir / NORMALIZE_FILE)
+    if data_paths(ckpt / state.model)[0].is_file():
+        copy_policy_data(ckpt / state.model, final)
     summary = {
         "num_timesteps": int(steps),
         "wall_time_s": float(state.wall_time_s),

@@ -92,7 +92,7 @@ def test_resume_writes_the_final_model_a_kill_prevented(tmp_path, capsys):
     config = tiny_config(total_steps=640)
     train(config, tmp_path, progress=False, tensorboard=False)
     state = read_checkpoint(tmp_path)
-    for name in ("model.zip", "vecnormalize.pkl", "train.json"):
+    for name in ("model.zip", "vecnormalize.pkl", "train.json", "policy.json", "policy.npz"):
         (tmp_path / name).unlink()
     capsys.readouterr()
     assert cli("--resume", "--out", str(tmp_path)) == 0
@@ -102,6 +102,9 @@ def test_resume_writes_the_final_model_a_kill_prevented(tmp_path, capsys):
     assert json.loads((tmp_path / "train.json").read_text())["num_timesteps"] == \
         state.num_timesteps
     make_policy(f"ppo:{tmp_path}")  # with its VecNormalize statistics
+    # and its data-only policy, the checkpoint's: ppo:DIR loads no pickle
+    assert (tmp_path / "policy.npz").read_bytes() == (
+        tmp_path / "checkpoints" / f"policy_{state.num_timesteps:010d}.npz").read_bytes()
 
 
 def test_a_fresh_run_refuses_a_directory_with_checkpoints(tmp_path):

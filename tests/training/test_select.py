@@ -35,6 +35,22 @@ def test_every_checkpoint_is_kept_and_the_best_one_is_final(selected_run):
     best = dict(found)[report["selected_steps"]]
     assert (selected_run / MODEL_FILE).read_bytes() == best.read_bytes()
     assert (selected_run / NORMALIZE_FILE).read_bytes() == normalize_path_of(best).read_bytes()
+    # what ppo:DIR reads (the data-only policy) is the chosen checkpoint's too
+    from kilo_env.training.policy_data import data_paths
+
+    assert (selected_run / "policy.npz").read_bytes() == data_paths(best)[1].read_bytes()
+    import kilo_env
+    from kilo_env.training.policy import PPOPolicy
+
+    env = kilo_env.parallel_env(n_robots=10, max_cycles=8)
+    obs, _ = env.reset(seed=1)
+    import numpy as np
+
+    x = np.stack([obs[a] for a in env.agents])
+    a, b = PPOPolicy.for_env(selected_run, env), PPOPolicy.for_env(best, env)
+    a.reset(0, len(x))
+    b.reset(0, len(x))
+    assert not a.loaded_pickles and np.array_equal(a.act(x), b.act(x))
 
 
 def test_scores_are_the_suites_own(selected_run):
