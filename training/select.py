@@ -52,11 +52,10 @@ def select_checkpoint(run_dir: Path, episodes: int, max_cycles: int | None = Non
                       workers: int | None = 1, progress: bool = False) -> dict[str, Any]:
     """Score every checkpoint of ``run_dir`` on :data:`SELECT_SUITE` (``episodes`` per
     field of ``max_cycles`` steps, default the suite's; evaluation seed :data:`SELECT_SEED`),
-    copy the best one's model and statistics onto
-    ``DIR/model.zip`` / ``DIR/vecnormalize.pkl`` and its policy data onto ``DIR/policy.json``
-    / ``.npz`` (each atomically) and return the report (also
-    written by the caller): ``{"suite", "episodes", "seed", "scores": {steps: score},
-    "selected_steps", "selected": file name}``. ValueError if there is no checkpoint."""
+    copy the best one (the later one on a tie) onto ``DIR/model.zip``,
+    ``DIR/vecnormalize.pkl`` and ``DIR/policy.json`` / ``.npz`` (each atomically) and return
+    the report the caller writes: ``{"suite", "episodes", "seed", "scores": {steps: score},
+    "selected_steps", "selected": file name, ...}``. ValueError if there is no checkpoint."""
     from kilo_env.baselines.experiments.suites import PolicySpec, run_suites, suite
 
     found = candidates(run_dir)
