@@ -290,11 +290,11 @@ def test_the_cache_key_covers_every_file_a_ppo_policy_loads(tmp_path):
 
     key = policy_fingerprint(spec)
     before = run(cache)
-    norm = a / "vecnormalize.pkl"
-    st = norm.stat()
-    assert (b / "vecnormalize.pkl").stat().st_size == st.st_size  # same size: only content
-    shutil.copyfile(b / "vecnormalize.pkl", norm)
-    os.utime(norm, ns=(st.st_atime_ns, st.st_mtime_ns))
+    # the policy reads its data-only files (policy.json: the statistics; policy.npz)
+    for name in ("policy.json", "policy.npz", "vecnormalize.pkl"):
+        st = (a / name).stat()
+        shutil.copyfile(b / name, a / name)
+        os.utime(a / name, ns=(st.st_atime_ns, st.st_mtime_ns))
     assert policy_fingerprint(spec) != key
     fresh = run(None)
     assert fresh != before  # the statistics matter to this model
