@@ -11,7 +11,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "atomic_write", "check_writable_dir", "check_writable_file"]
+__all__ = ["atomic_path", "atomic_write", "check_writable_dir", "check_writable_file",
+           "fsync_path"]
 
 
 def _umask() -> int:
@@ -43,7 +44,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     try:
         yield tmp
         os.chmod(tmp, 0o666 & ~_umask())
-        _fsync(tmp)
+        fsync_path(tmp)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
@@ -59,9 +60,9 @@ def _check_replaceable(path: Path) -> None:
         raise OSError(errno.EINVAL, "Not a regular file (a device, pipe or socket)", str(path))
 
 
-def _fsync(path: Path) -> None:
-    """The file's data on disk before the rename, so that a crash cannot leave an empty file
-    under the final name."""
+def fsync_path(path: Path) -> None:
+    """A file's data (or a folder's entries: the renames in it) on disk where the system
+    allows it, so that a crash cannot leave an empty file under the final name."""
     try:
         fd = os.open(path, os.O_RDONLY)
     except OSError:

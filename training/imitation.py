@@ -228,21 +228,15 @@ def student_actor(model: Any, env: Any, sampling: str = "motion",
     generator seeded with ``seed``."""
     import torch
 
+    from kilo_env.training.policy import policy_actions
+
     generator = torch.Generator()
     generator.manual_seed(int(seed))
-    policy = model.policy
 
     def act(view: np.ndarray) -> np.ndarray:
         obs = env.normalize_obs(view) if env.norm_obs else view
-        with torch.no_grad():
-            dist = policy.get_distribution(torch.as_tensor(obs, dtype=torch.float32))
-            parts = []
-            for k, d in enumerate(dist.distribution):
-                if sampling == "all" or (sampling == "motion" and k == 0):
-                    parts.append(torch.multinomial(d.probs, 1, generator=generator)[:, 0])
-                else:
-                    parts.append(d.probs.argmax(dim=-1))
-        return torch.stack(parts, dim=-1).numpy().astype(np.int64)
+        return policy_actions(model.policy, torch.as_tensor(obs, dtype=torch.float32),
+                              sampling, generator)
 
     return act
 

@@ -13,6 +13,7 @@ seeds as the scripted policies::
 
 from __future__ import annotations
 
+import abc
 import os
 import re
 import warnings
@@ -73,20 +74,37 @@ def normalize_path_of(model_path: Path) -> Path:
                                 else NORMALIZE_FILE)
 
 
+def policy_actions(policy: Any, obs: Any, sampling: str, generator: Any) -> np.ndarray:
+    """``(n, parts)`` int64 actions of an SB3 policy for the float32 tensor ``obs``: each
+    MultiDiscrete part sampled from ``generator`` (a torch Generator) where ``sampling``
+    says (``"all"``: every part, ``"motion"``: the first), else its most likely value."""
+    import torch
+
+    with torch.no_grad():
+        dist = policy.get_distribution(obs)
+        parts = []
+        for k, d in enumerate(dist.distribution):
+            if sampling == "all" or (sampling == "motion" and k == 0):
+                parts.append(torch.multinomial(d.probs, 1, generator=generator)[:, 0])
+            else:
+                parts.append(d.probs.argmax(dim=-1))
+    return torch.stack(parts, dim=-1).numpy().astype(np.int64)
+
+
 def check_n_agents(n_agents: Any) -> int:
     """``n_agents`` as an int, or ValueError."""
     return int_at_least("n_agents", n_agents, 0)
 
 
-class SavedPolicy:
+class SavedPolicy(abc.ABC):
     """Shared by the policies that load a trained model from a run directory."""
 
     @classmethod
+    @abc.abstractmethod
     def loaded_files(cls, path: str | os.PathLike) -> list[Path]:
         """Every file the policy at ``path`` reads (a missing optional one where it would be
         read), for cache keys (:func:`kilo_env.baselines.experiments.sweep.policy_fingerprint`);
         ValueError when there is no model at ``path``."""
-        raise NotImplementedError
 
     @classmethod
     def for_env(cls, path: str | os.PathLike, env: Any = None, **kwargs: Any):
@@ -263,12 +281,5 @@ class PPOPolicy(SavedPolicy):
 
         if self._generator is None:
             self.reset(None, self.n_agents)
-        with torch.no_grad():
-            dist = self.model.policy.get_distribution(torch.as_tensor(self.preprocess(obs)))
-            parts = []
-            for k, d in enumerate(dist.distribution):
-                if k == 0 or self.sampling == "all":
-                    parts.append(torch.multinomial(d.probs, 1, generator=self._generator)[:, 0])
-                else:
-                    parts.append(d.probs.argmax(dim=-1))
-        return torch.stack(parts, dim=-1).numpy().astype(np.int64)
+        return policy_actions(self.model.policy, torch.as_tensor(self.preprocess(obs)),
+                              self.sampling, self._generator)

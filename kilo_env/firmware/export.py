@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from kilo_env.atomic import _umask
+from kilo_env.atomic import _umask, fsync_path
 from kilo_env.firmware.contract import (
     Contract,
     paper_constants,
@@ -236,10 +236,10 @@ def _swap_in(tmp: Path, out: Path, keep_old: bool = False) -> Path | None:
     folder removed (put back if the second rename fails). ``keep_old``: the old folder is
     kept beside, as ``OUT.before-export[-K]``, and its path returned (nothing a user put
     there is deleted)."""
-    _fsync_dir(tmp)
+    fsync_path(tmp)
     try:
         os.rename(tmp, out)  # atomic when out is missing or an empty folder
-        _fsync_dir(out.absolute().parent)
+        fsync_path(out.absolute().parent)
         return None
     except OSError as err:
         if not out.is_dir() or out.is_symlink() or err.errno not in (
@@ -263,25 +263,11 @@ def _swap_in(tmp: Path, out: Path, keep_old: bool = False) -> Path | None:
         os.rename(old, out)
         raise OSError(err.errno, f"cannot put the project in place ({err.strerror}); the "
                       "earlier one is kept", str(out)) from err
-    _fsync_dir(out.absolute().parent)
+    fsync_path(out.absolute().parent)
     if keep_old:
         return old
     shutil.rmtree(old, ignore_errors=True)
     return None
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Flush a folder's entries (the renames) to disk where the system allows it."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 PAPER_LED = """| colour | phase |
