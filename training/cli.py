@@ -379,9 +379,12 @@ def add_protocol_arguments(subparsers: Any) -> argparse.ArgumentParser:
                     "as in compare: ppo(NAME), with as many last parts of the path as tell "
                     "two apart")
     ev.add_argument("--ppo-sampling", default=None, choices=("none", "motion", "all"),
-                    help="how the --ppo policies act (default: each run's deploy_sampling); "
-                    "'none' is what the firmware export runs (the most likely action of "
-                    "every part); the label gets [MODE]")
+                    help="how the --ppo policies act (default: each run's deploy_sampling, "
+                    "as the firmware export acts too); the label gets [MODE]")
+    ev.add_argument("--exported", action="store_true",
+                    help="also score every --ppo policy as its firmware export acts: the "
+                    "integer network on the robots' integer observations, sampled parts "
+                    "drawn from 16-bit uniforms (label [exported]; kilo_env.firmware.twin)")
     ev.add_argument("--reference", default="paper", metavar="LABEL",
                     help="the policy the probability of improvement is against (default "
                     "paper, the firmware variant; added if not given)")
@@ -470,6 +473,11 @@ def _protocol_evaluate(args: argparse.Namespace) -> int:
 
     policies += [ppo_runs(p, label, args.ppo_sampling)
                  for p, label in zip(args.ppo, ppo_labels(args.ppo), strict=True)]
+    if args.exported:
+        if not args.ppo:
+            raise ValueError("--exported scores the --ppo policies as exported: give --ppo DIR")
+        policies += [ppo_runs(p, label, exported=True)
+                     for p, label in zip(args.ppo, ppo_labels(args.ppo), strict=True)]
     labels = [p.label for p in policies]
     if len(set(labels)) != len(labels):
         raise ValueError(f"each policy may be given once, got {labels}")

@@ -9,6 +9,8 @@ import time
 
 import numpy as np
 
+from kilo_env.observation import ObservationLayout
+
 TRAINING_EXTRA = "pip install 'kilo_env[training]'"
 """How to install what ``kilo-env train`` (SB3 backend) and ``ppo:PATH`` policies need."""
 TRAINING_MODULES = ("torch", "stable_baselines3", "tensorboard", "supersuit")
@@ -38,11 +40,22 @@ swarms that finished during the rollout); fractions of robots kept are added as
 ``episode/kept_giant_fraction`` and ``episode/kept_roi_fraction``."""
 
 
+LEVEL_MODES = ("absolute", "relative")
+"""How the policy sees light levels: ``absolute`` as the env gives them; ``relative`` every
+level against the robot's own estimate ``z``: the light slot holds ``(reading - z) / 1023``,
+each listed neighbour's estimate slot ``(z_j - z) / 1023`` (0 where no neighbour is listed)
+and the own estimate slot 0. A shift of the whole field (away from the sensor's 0 and 1023
+limits) then leaves what the policy sees unchanged, as it leaves the paper's controller's
+decisions: a robot computes these differences from what it senses and holds."""
+
+
 def transform_observations(obs: np.ndarray, clock: str, horizon_s: float,
-                           clock_horizon_s: float) -> np.ndarray:
-    """The observations as the policy sees them (a new array): the clock slot masked
-    (``"mask"``), rescaled to robot time / ``clock_horizon_s`` (``"absolute"``) or kept
-    (``"episode"``). ``horizon_s``: the env's episode length in robot time."""
+                           clock_horizon_s: float, levels: str = "absolute",
+                           layout: ObservationLayout | None = None) -> np.ndarray:
+    """The observations ``(..., D)`` as the policy sees them (a new array): the clock slot
+    masked (``"mask"``), rescaled to robot time / ``clock_horizon_s`` (``"absolute"``) or kept
+    (``"episode"``), and the levels as ``levels`` says (:data:`LEVEL_MODES`; ``"relative"``
+    needs the env's ``layout``). ``horizon_s``: the env's episode length in robot time."""
     out = np.array(obs, dtype=np.float32, copy=True)
     if clock == "mask":
         out[..., CLOCK_SLOT] = 0.0
@@ -51,7 +64,26 @@ def transform_observations(obs: np.ndarray, clock: str, horizon_s: float,
                                           1.0)
     elif clock != "episode":
         raise ValueError(f"unknown clock mode {clock!r}")
+    if levels == "relative":
+        if layout is None:
+            raise ValueError("levels='relative' needs the env's observation layout")
+        relative_levels(out, layout)
+    elif levels != "absolute":
+        raise ValueError(f"unknown levels mode {levels!r}; allowed: {LEVEL_MODES}")
     return out
+
+
+def relative_levels(out: np.ndarray, layout: ObservationLayout) -> None:
+    """Rewrite the level slots of ``out`` ``(..., D)`` in place as ``levels="relative"``."""
+    own, nbo = layout.own_offsets, layout.neighbour_offsets
+    z = out[..., own["estimate"]].copy()
+    out[..., own["light"]] -= z
+    out[..., own["estimate"]] = 0.0
+    blocks = out[..., layout.own_size:].reshape(*out.shape[:-1], layout.max_neighbours,
+                                                layout.neighbour_size)
+    est = blocks[..., nbo["estimate"]]
+    blocks[..., nbo["estimate"]] = (est - z[..., None]) * blocks[..., nbo["present"]]
+    out[..., layout.own_size:] = blocks.reshape(*out.shape[:-1], -1)
 
 
 class WallClock:

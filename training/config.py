@@ -21,7 +21,9 @@ import numpy as np
 
 from kilo_env.checks import is_number
 from kilo_env.env_config import env_config_from_kwargs
+from kilo_env.observation import ObservationLayout
 from kilo_env.reward import REWARD_TERMS
+from kilo_env.training.common import LEVEL_MODES
 
 SAMPLING_MODES = ("none", "motion", "all")
 """How a deployed policy picks actions from its distributions: ``none`` the most likely of
@@ -220,6 +222,8 @@ class TrainConfig:
     clock: str = "mask"
     """See :data:`CLOCK_MODES`."""
     clock_horizon_s: float = 1000.0
+    levels: str = "absolute"
+    """How the policy sees light levels, see :data:`~kilo_env.training.common.LEVEL_MODES`."""
     norm_obs: bool = True
     norm_reward: bool = True
     reward_scale_by_n: bool = True
@@ -280,6 +284,7 @@ class TrainConfig:
         self.clock = _choice("clock", self.clock, CLOCK_MODES)
         self.clock_horizon_s = _float("clock_horizon_s", self.clock_horizon_s, 0.0,
                                       low_open=True)
+        self.levels = _choice("levels", self.levels, LEVEL_MODES)
         for name in ("norm_obs", "norm_reward", "reward_scale_by_n"):
             setattr(self, name, _bool(name, getattr(self, name)))
         weights = _mapping("shared_reward_weights", self.shared_reward_weights)
@@ -349,6 +354,11 @@ class TrainConfig:
         """The ParallelEnv keywords of stage ``k``."""
         stage = self.curriculum[k]
         return {**self.env, "n_robots": stage.n_robots, "max_cycles": stage.max_cycles}
+
+    def observation_layout(self) -> ObservationLayout:
+        """The observation layout of the policy's env (the last stage's)."""
+        cfg = env_config_from_kwargs(**self.stage_env_kwargs(len(self.curriculum) - 1))
+        return ObservationLayout(cfg.swarm.n_signals, cfg.max_neighbours)
 
     def stage_bounds(self) -> list[int]:
         """Cumulative agent-step at which every stage ends (the last equals total_steps)."""

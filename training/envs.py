@@ -19,17 +19,20 @@ class PolicyView(VecEnvWrapper):
     ``w * (its swarm's value of the term)`` for each ``term: w`` of ``shared_weights``."""
 
     def __init__(self, venv: KiloVecEnv, clock: str, clock_horizon_s: float,
-                 reward_scale: float = 1.0, shared_weights: dict[str, float] | None = None):
+                 reward_scale: float = 1.0, shared_weights: dict[str, float] | None = None,
+                 levels: str = "absolute"):
         super().__init__(venv)
         self.base = venv
         self.clock = clock
         self.clock_horizon_s = clock_horizon_s
+        self.levels = levels
         self.reward_scale = float(reward_scale)
         self.shared_weights = {t: w for t, w in (shared_weights or {}).items() if w}
         self._horizon_s = venv.horizon_s
 
     def _view(self, obs: np.ndarray) -> np.ndarray:
-        return transform_observations(obs, self.clock, self._horizon_s, self.clock_horizon_s)
+        return transform_observations(obs, self.clock, self._horizon_s, self.clock_horizon_s,
+                                      self.levels, self.base.layout)
 
     def reset(self) -> np.ndarray:
         return self._view(self.venv.reset())
@@ -63,7 +66,7 @@ def make_stage_env(config: TrainConfig, stage: int, seed: int | None,
     base = KiloVecEnv(n_swarms=config.n_slots // n_robots, **kwargs)
     scale = float(n_robots) if (config.reward_scale_by_n and base.config.reward == "local") else 1.0
     venv: VecEnv = VecMonitor(PolicyView(base, config.clock, config.clock_horizon_s, scale,
-                                         config.shared_reward_weights))
+                                         config.shared_reward_weights, config.levels))
     wrapped = VecNormalize(venv, norm_obs=config.norm_obs, norm_reward=config.norm_reward,
                            gamma=config.ppo.gamma)
     if normalize is not None:

@@ -115,15 +115,18 @@ class SavedPolicy(abc.ABC):
         return cls(path, **kwargs)
 
     def _training_view(self, observations: np.ndarray) -> np.ndarray:
-        """The observations with the clock slot transformed as in training."""
+        """The observations as the policy saw them in training (clock and levels)."""
         obs = np.asarray(observations, dtype=np.float32)
         cfg = self.train_config
         if cfg is not None:
             if cfg.clock != "mask" and self.horizon_s is None:
                 raise ValueError(f"clock mode {cfg.clock!r} needs horizon_s (the env's episode "
                                  "length); build the policy with for_env(path, env)")
+            layout = self.layout
+            if cfg.levels != "absolute" and layout is None:
+                layout = cfg.observation_layout()
             obs = transform_observations(obs, cfg.clock, self.horizon_s or 1.0,
-                                         cfg.clock_horizon_s)
+                                         cfg.clock_horizon_s, cfg.levels, layout)
         return obs
 
 
@@ -269,6 +272,16 @@ class PPOPolicy(SavedPolicy):
             obs = np.clip((obs - rms.mean) / np.sqrt(rms.var + norm.epsilon),
                           -norm.clip_obs, norm.clip_obs).astype(np.float32)
         return obs
+
+    def probabilities(self, observations: np.ndarray) -> list[np.ndarray]:
+        """The network's distribution of every action component for observations ``(n, D)``:
+        one ``(n, n_k)`` float64 array of probabilities per component."""
+        import torch
+
+        obs = np.atleast_2d(np.asarray(observations, dtype=np.float32))
+        with torch.no_grad():
+            dist = self.model.policy.get_distribution(torch.as_tensor(self.preprocess(obs)))
+        return [d.probs.numpy().astype(np.float64) for d in dist.distribution]
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         obs = check_observations(observations, self.n_agents, self.obs_dim)

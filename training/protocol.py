@@ -264,10 +264,12 @@ def seed_dirs(path: str | os.PathLike) -> list[tuple[int, Path]]:
 
 
 def ppo_runs(path: str | os.PathLike, label: str | None = None,
-             sampling: str | None = None) -> PolicyRuns:
+             sampling: str | None = None, exported: bool = False) -> PolicyRuns:
     """A PPO policy: a multi-seed directory (``DIR/seed<S>/model.zip``: one run per seed) or
     one run directory / model ``.zip``. ``sampling``: how it acts (``PPOPolicy``'s
-    ``sampling``; None: the run's ``deploy_sampling``), added to the label as ``[MODE]``.
+    ``sampling``; None: the run's ``deploy_sampling``), added to the label as ``[MODE]``;
+    ``exported``: as its firmware export acts instead (``exported:DIR``, the integer network,
+    :mod:`kilo_env.firmware.twin`), labelled ``[exported]``.
     ValueError when it holds no model, or a seed folder has no final model yet (finish it
     with ``kilo-env protocol train``)."""
     path = Path(path)
@@ -280,16 +282,21 @@ def ppo_runs(path: str | os.PathLike, label: str | None = None,
             raise ValueError(f"--ppo-sampling must be one of {SAMPLING_MODES}, got "
                              f"{sampling!r}")
         label, kw = f"{label}[{sampling}]", (("sampling", sampling),)
+    kind = "ppo"
+    if exported:
+        if sampling is not None:
+            raise ValueError("--exported acts as the firmware does: it takes no --ppo-sampling")
+        kind, label = "exported", f"{label}[exported]"
     seeds = seed_dirs(path)
     if seeds:
         missing = [str(d) for _, d in seeds if not (d / "model.zip").is_file()]
         if missing:
             raise ValueError(f"--ppo {path}: {', '.join(missing)} has no model.zip yet (a "
                              "seed not finished: rerun kilo-env protocol train)")
-        return PolicyRuns(label, tuple((f"seed{s}", f"ppo:{d}", kw) for s, d in seeds))
+        return PolicyRuns(label, tuple((f"seed{s}", f"{kind}:{d}", kw) for s, d in seeds))
     if (path.is_dir() and (path / "model.zip").is_file()) or (path.is_file()
                                                               and path.suffix == ".zip"):
-        return PolicyRuns(label, (("-", f"ppo:{path}", kw),))
+        return PolicyRuns(label, (("-", f"{kind}:{path}", kw),))
     raise ValueError(f"--ppo {path}: no PPO model (expected DIR/seed<S>/model.zip, "
                      "DIR/model.zip or a model .zip)")
 

@@ -52,7 +52,8 @@ class TrainingView(BaseParallelWrapper):
         agents = list(obs)
         stacked = transform_observations(np.stack([obs[a] for a in agents]),
                                          self.train_config.clock, self.env.horizon_s,
-                                         self.train_config.clock_horizon_s)
+                                         self.train_config.clock_horizon_s,
+                                         self.train_config.levels, self.env.layout)
         return dict(zip(agents, stacked, strict=True))
 
     def reset(self, seed: int | None = None, options: dict | None = None):

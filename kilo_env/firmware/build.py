@@ -59,14 +59,22 @@ KILOLIB_RAM_ESTIMATE = 64
 buffers, clock, calibration, callbacks, receive state): not measured."""
 
 
-MLP_CODE_BYTES = 5_005
+MLP_CODE_BYTES = 5_137
 """Own flash of an exported PPO firmware besides the network's tables and the per-layer
 code [B]: ``main.c``, ``ke_obs.c``, ``ke_estimate.c``, ``mlp.c`` (the shim build minus the
-empty program, ``avr-gcc -Os``). Measured: 75-16-16-14, 75-64-64-14, 75-96-96-14, 75-64-14 and
-75-32-32-32-14 networks are 5,005 B + 28 B per dense layer + their tables, to the byte
-(tests/firmware/test_avr.py checks the estimate against avr-size)."""
+empty program, ``avr-gcc -Os``). Measured: 75-16-16-14 and 75-64-64-14 networks are 5,137 B +
+28 B per dense layer + their tables, to the byte (tests/firmware/test_budget.py checks the
+estimate against avr-size)."""
 MLP_CODE_PER_LAYER = 28
 """Flash of one dense layer's call (``KE_MLP_LAYERS``) [B]."""
+MLP_SAMPLE_CODE_BYTES = 352
+"""Flash of the softmax sampler of a sampled action component (``deploy_sampling="motion"``)
+[B], besides its exp table; measured as :data:`MLP_CODE_BYTES`."""
+MLP_SAMPLE_CODE_EXTRA = 25
+"""Flash of every further sampled component (``deploy_sampling="all"``) [B]."""
+MLP_RELATIVE_CODE_BYTES = 124
+"""Flash of the relative-levels input step (``levels="relative"``) [B], besides its 5 B per
+input of tables; measured (141 B alone, 107 B beside the sampler)."""
 MLP_RAM_BYTES = 427
 """Own data + bss of an exported PPO firmware besides the two activation buffers and the
 logits [B] (measured as :data:`MLP_CODE_BYTES`)."""
@@ -80,7 +88,8 @@ class NetworkFootprint:
     widths: tuple[int, ...]
     table_bytes: int
     """Flash of the tables of ``ke_weights.h``: int8 weights, int32 row multipliers and
-    biases, the 19 B per input of the input map, the tanh table."""
+    biases, the 19 B per input of the input map (24 B with relative levels), the tanh table
+    (and the exp table of a sampling network)."""
     weight_bytes: int
     """Of which the int8 weights."""
     flash_bytes: int
@@ -98,45 +107,56 @@ class NetworkFootprint:
         return self.flash_bytes <= self.flash_budget and self.ram_bytes <= RAM_BUDGET
 
 
-def network_footprint(widths: Sequence[int], tanh_entries: int | None = None
-                      ) -> NetworkFootprint:
+def network_footprint(widths: Sequence[int], tanh_entries: int | None = None,
+                      sampled: int = 0, relative: bool = False) -> NetworkFootprint:
     """The :class:`NetworkFootprint` of an actor with layer widths ``widths`` (inputs,
-    hidden..., outputs), laid out as ``kilo_env.firmware.qnet`` writes it."""
+    hidden..., outputs), laid out as ``kilo_env.firmware.qnet`` writes it; ``sampled``: how
+    many action components it samples, ``relative``: relative levels."""
+    from kilo_env.firmware.qnet import exp_table, tanh_table
+
     widths = tuple(int(w) for w in widths)
     if len(widths) < 2 or min(widths) < 1:
         raise ValueError(f"widths must be (inputs, ..., outputs) >= 1, got {widths}")
     if tanh_entries is None:
-        from kilo_env.firmware.qnet import tanh_table
-
         tanh_entries = len(tanh_table())
     layers = list(zip(widths[:-1], widths[1:], strict=True))
     weights = sum(n_in * n_out for n_in, n_out in layers)
     tables = weights + sum(8 * n_out for _, n_out in layers) + 19 * widths[0] \
         + 2 * int(tanh_entries)
-    flash = tables + MLP_CODE_BYTES + MLP_CODE_PER_LAYER * len(layers)
+    code = MLP_CODE_BYTES + MLP_CODE_PER_LAYER * len(layers)
+    if sampled:
+        tables += 2 * len(exp_table())
+        code += MLP_SAMPLE_CODE_BYTES + MLP_SAMPLE_CODE_EXTRA * (int(sampled) - 1)
+    if relative:
+        tables += 5 * widths[0]
+        code += MLP_RELATIVE_CODE_BYTES
+    flash = tables + code
     ram = MLP_RAM_BYTES + 4 * max(widths) + 4 * widths[-1] + KILOLIB_RAM_ESTIMATE
     return NetworkFootprint(widths, tables, weights, flash, ram)
 
 
-def max_hidden_width(n_in: int, n_out: int, hidden_layers: int) -> int:
+def max_hidden_width(n_in: int, n_out: int, hidden_layers: int, sampled: int = 0,
+                     relative: bool = False) -> int:
     """The most units per hidden layer (all equal) that fit flash and RAM; 0 if none."""
     best = 0
     for h in range(1, 4096):
-        if not network_footprint((n_in, *[h] * hidden_layers, n_out)).fits:
+        if not network_footprint((n_in, *[h] * hidden_layers, n_out), sampled=sampled,
+                                 relative=relative).fits:
             break
         best = h
     return best
 
 
-def check_network_fits(widths: Sequence[int]) -> NetworkFootprint:
-    """The footprint of ``widths`` if it fits the Kilobot, else ValueError in one line that
-    says what it needs and what fits."""
-    fp = network_footprint(widths)
+def check_network_fits(widths: Sequence[int], sampled: int = 0,
+                       relative: bool = False) -> NetworkFootprint:
+    """The footprint of ``widths`` (and :func:`network_footprint`'s options) if it fits the
+    Kilobot, else ValueError in one line that says what it needs and what fits."""
+    fp = network_footprint(widths, sampled=sampled, relative=relative)
     if fp.fits:
         return fp
     n_hidden = len(fp.widths) - 2
     shape = "x".join(map(str, fp.widths[1:-1])) or "linear"
-    width = max_hidden_width(fp.widths[0], fp.widths[-1], max(n_hidden, 1))
+    width = max_hidden_width(fp.widths[0], fp.widths[-1], max(n_hidden, 1), sampled, relative)
     needs = []
     if fp.flash_bytes > fp.flash_budget:
         needs.append(f"~{fp.flash_bytes:,} B of flash ({fp.weight_bytes:,} B of int8 weights) "

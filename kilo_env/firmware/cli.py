@@ -137,12 +137,18 @@ def replay_report(project: Any, episodes: int, steps: int) -> str:
         agreement = replay_paper(project, record(project.env, ref, seeds, steps))[0]
         return (f"replay: {agreement.c_vs_ref:,} of {agreement.robot_steps:,} robot-steps the "
                 "C took PaperController's action")
-    agreement = replay_ppo(project, record(project.env, project.ppo_policy, seeds, steps))[0]
+    from kilo_env.training.policy import PPOPolicy
+
+    deployed = PPOPolicy.for_env(project.ppo_policy.path, project.env)  # acts as deployed
+    agreement = replay_ppo(project, record(project.env, deployed, seeds, steps))[0]
+    names = ("motion", "update", "signal")
     parts = ", ".join(f"{name} {100 * v:.1f} %" for name, v in
-                      zip(("motion", "update", "signal"), agreement.per_part(), strict=True))
+                      zip(names, agreement.per_part(), strict=True))
+    drawn = [n for n, s in zip(names, project.qnet.sampled, strict=True) if s]
+    how = f"; {' and '.join(drawn)} drawn with the same uniforms" if drawn else ""
     return (f"replay: {agreement.c_vs_ref:,} of {agreement.robot_steps:,} robot-steps the C "
             f"took the integer network's action; the integer network took the float "
-            f"policy's on {100 * agreement.ref_vs_float:.1f} % ({parts})")
+            f"policy's on {100 * agreement.ref_vs_float:.1f} % ({parts}{how})")
 
 
 def main(argv: Sequence[str] | None = None) -> int:

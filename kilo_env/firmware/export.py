@@ -339,21 +339,31 @@ def export_ppo(out: str | Path, run: str | Path, env: Any = None,
         cfg = TrainConfig.load(config_path)
         env = paper_env(**cfg.stage_env_kwargs(len(cfg.curriculum) - 1))
     policy = PPOPolicy.for_env(run, env, sampling="none")
+    cfg = policy.train_config
     # refused before anything is written: a network the ATmega328P cannot hold
-    check_network_fits(actor_widths(policy))
+    check_network_fits(actor_widths(policy), **footprint_options(cfg))
     kw = {} if ticks_per_step is None else {"ticks_per_step": int(ticks_per_step)}
     contract = Contract.for_env(env, **kw)
     qnet = QuantNet.from_policy(policy, contract)
-    cfg = policy.train_config
     meta = {"policy_spec": f"ppo:{run}", "policy": "ppo", "run": str(run),
             "widths": qnet.widths(), "parameters": qnet.n_params,
             "clock": cfg.clock if cfg is not None else "episode",
             "deploy_sampling": cfg.deploy_sampling if cfg is not None else "none",
+            "levels": cfg.levels if cfg is not None else "absolute",
             "contract": contract.config_header(), "led": MLP_LED}
     _write_project(out, "mlp.c", _config_header(contract, "ppo", {}, _estimate_weights(env),
                                                 f"Policy: ppo:{run}."),
                    {"ke_weights.h": qnet.weights_header()}, meta, force)
     return Project(out, "ppo", contract, qnet=qnet, ppo_policy=policy, env=env)
+
+
+def footprint_options(cfg: Any) -> dict[str, Any]:
+    """:func:`~kilo_env.firmware.build.network_footprint`'s options for a run's config (None:
+    an argmax network on absolute levels)."""
+    if cfg is None:
+        return {"sampled": 0, "relative": False}
+    sampled = {"none": 0, "motion": 1, "all": 3}[cfg.deploy_sampling]
+    return {"sampled": sampled, "relative": cfg.levels == "relative"}
 
 
 def export_policy(spec: str, out: str | Path, **kwargs: Any) -> Project:

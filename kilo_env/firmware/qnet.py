@@ -2,10 +2,13 @@
 
 The float policy (:class:`kilo_env.training.policy.PPOPolicy` with ``sampling="none"``) is
 ``argmax`` per action component of ``L(tanh(... tanh(W1 x + b1) ...))`` on the normalised
-observation ``x = clip((obs' - mean) / std, -clip, clip)`` (``obs'``: the clock transform of
-training). The integer network computes the same from the robot's integer observation
-(:mod:`kilo_env.firmware.contract`):
+observation ``x = clip((obs' - mean) / std, -clip, clip)`` (``obs'``: the policy's view of
+training, its clock and levels transforms). The integer network computes the same from the
+robot's integer observation (:mod:`kilo_env.firmware.contract`):
 
+0. **Levels** (``levels="relative"`` only): the light column becomes ``32 q_light - q_z`` and
+   every neighbour's estimate ``q_zj - q_z`` (0 where its ``present`` column is 0), in units
+   of the estimate (``1 / (32 x 1023)``); the own estimate column is the constant 0.
 1. **Input** (observation normalisation folded in): for every column ``j`` a per-input
    integer affine map and clamp, ``x_j = clamp((clamp(q_j - c_j, dlo_j, dhi_j) a_j + b_j)
    >> sh_j, -Z, Z)``: the normalised value x 1024 (``Z`` = clip x 1024), no float at run
@@ -15,7 +18,11 @@ training). The integer network computes the same from the robot's integer observ
    pre-activation x 4096, and ``h = tanh(y)`` x 16384 from a table of ``tanh(i / 32)`` with
    linear interpolation.
 3. **Output**: the last layer's ``y`` (logits x 65536); the most likely value of every
-   component is the first maximum of its slice.
+   component is the first maximum of its slice. A *sampled* component (the motion under
+   ``deploy_sampling="motion"``) draws from its softmax with the step's 16-bit uniform ``U_k``
+   (:data:`~kilo_env.firmware.contract.DRAWS`): weights ``w_i = E(max - y_i)`` from a table
+   of ``32768 exp(-i / 16)`` with linear interpolation, and the value is the first ``i``
+   whose running sum of ``w`` exceeds ``floor(U_k sum(w) / 65536)``.
 
 :meth:`QuantNet.act` is the reference the C (``mlp.c``) must match bit for bit.
 """
@@ -23,15 +30,16 @@ training). The integer network computes the same from the robot's integer observ
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from kilo_env.firmware.contract import Contract
+from kilo_env.payload import ESTIMATE_SCALE, LIGHT_MAX
 
 __all__ = ["HIDDEN_Q", "INPUT_Q", "QuantLayer", "QuantNet", "TANH_STEP", "actor_widths",
-           "tanh_table"]
+           "exp_q", "exp_table", "sample_float", "sample_q", "tanh_table"]
 
 INPUT_Q = 1024
 """Input activations: normalised value x 1024 (int16)."""
@@ -44,6 +52,10 @@ LOGIT_Q = 65536
 TANH_STEP = 128
 """Table step in pre-activation units (1/32)."""
 TANH_SHIFT = 7
+EXP_ONE = 32768
+"""Softmax weights: exp x 32768 (uint16)."""
+EXP_SHIFT = 12
+"""The exp table's step is ``2^12 / 65536 = 1/16`` in logit units."""
 _LIMIT = 2 ** 30
 
 
@@ -57,6 +69,51 @@ def tanh_table() -> np.ndarray:
         if v >= HIDDEN_Q:
             return np.array(out, dtype=np.int64)
         i += 1
+
+
+def exp_table() -> np.ndarray:
+    """``round(32768 exp(-i / 16))`` for ``i = 0 ..`` down to the first entry equal to 0."""
+    out = []
+    i = 0
+    while True:
+        v = int(np.rint(EXP_ONE * math.exp(-i * (1 << EXP_SHIFT) / LOGIT_Q)))
+        out.append(v)
+        if v == 0:
+            return np.array(out, dtype=np.int64)
+        i += 1
+
+
+def exp_q(d: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """``32768 exp(-d / 65536)`` of logit gaps ``d >= 0`` (x 65536), the firmware's way."""
+    d = np.asarray(d, dtype=np.int64)
+    idx = d >> EXP_SHIFT
+    n = len(table)
+    inside = idx < n - 1
+    i = np.where(inside, idx, 0)
+    t0 = table[i]
+    t1 = table[i + 1]
+    step = 1 << EXP_SHIFT
+    t = t0 - (((t0 - t1) * (d & (step - 1)) + step // 2) >> EXP_SHIFT)
+    return np.where(inside, t, 0)
+
+
+def sample_q(logits: np.ndarray, u: np.ndarray, table: np.ndarray) -> np.ndarray:
+    """The sampled value ``(n,)`` of integer logits ``(n, m)`` with 16-bit uniforms ``u``
+    ``(n,)``: the first ``i`` whose running sum of ``exp_q(max - y)`` exceeds
+    ``floor(u sum / 65536)``."""
+    lg = np.asarray(logits, dtype=np.int64)
+    w = exp_q(lg.max(axis=1, keepdims=True) - lg, table)
+    csum = np.cumsum(w, axis=1)
+    thr = (np.asarray(u, dtype=np.int64) * csum[:, -1]) >> 16
+    return np.argmax(csum > thr[:, None], axis=1)
+
+
+def sample_float(probs: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The float policy's sample ``(n,)`` from probabilities ``(n, m)`` with the same 16-bit
+    uniforms: the first ``i`` whose cumulative probability exceeds ``u / 65536``."""
+    csum = np.cumsum(np.asarray(probs, dtype=np.float64), axis=1)
+    csum[:, -1] = np.inf  # rounding never leaves the last value unreachable
+    return np.argmax(csum > (np.asarray(u, dtype=np.float64) / 65536.0)[:, None], axis=1)
 
 
 def tanh_q(y: np.ndarray, table: np.ndarray) -> np.ndarray:
@@ -83,6 +140,23 @@ def actor_widths(policy: Any) -> list[int]:
     linears = [m for m in net.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
     linears.append(net.action_net)
     return [int(linears[0].in_features)] + [int(m.out_features) for m in linears]
+
+
+def _relative_columns(contract: Contract) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Step 0's tables (multiplier, subtracted column, gate column) of ``contract``."""
+    lay = contract.layout
+    d = lay.size
+    mul = np.ones(d, dtype=np.int64)
+    ref = np.full(d, -1, dtype=np.int64)
+    gate = np.full(d, -1, dtype=np.int64)
+    own, nbo = lay.own_offsets, lay.neighbour_offsets
+    z = own["estimate"]
+    mul[own["light"]], ref[own["light"]] = ESTIMATE_SCALE, z
+    for k in range(lay.max_neighbours):
+        base = lay.own_size + k * lay.neighbour_size
+        ref[base + nbo["estimate"]] = z
+        gate[base + nbo["estimate"]] = base + nbo["present"]
+    return mul, ref, gate
 
 
 @dataclass(frozen=True)
@@ -141,6 +215,14 @@ class QuantNet:
     layers: tuple[QuantLayer, ...]
     splits: tuple[int, ...]
     table: np.ndarray
+    sampled: tuple[bool, ...] = (False, False, False)
+    """Per action component: drawn from its softmax (else its most likely value)."""
+    rel_mul: np.ndarray | None = None
+    """``levels="relative"``: per column the multiplier of ``q_j``, the column subtracted
+    (-1: none) and the gate column (-1: none); None: absolute levels."""
+    rel_ref: np.ndarray | None = None
+    rel_gate: np.ndarray | None = None
+    exp: np.ndarray = field(default_factory=lambda: exp_table())
 
     # ------------------------------------------------------------------ build
     @classmethod
@@ -186,13 +268,18 @@ class QuantNet:
         cfg = policy.train_config
         clock_mode = cfg.clock if cfg is not None else "episode"
         clock_h = cfg.clock_horizon_s if cfg is not None else None
+        levels = cfg.levels if cfg is not None else "absolute"
+        sampling = cfg.deploy_sampling if cfg is not None else "none"
+        sampled = tuple(sampling == "all" or (sampling == "motion" and k == 0)
+                        for k in range(len(nvec)))
         return cls._build(contract, mean, np.sqrt(var + eps), clip, clock_mode, clock_h,
-                          layers, nvec)
+                          layers, nvec, levels=levels, sampled=sampled)
 
     @classmethod
     def _build(cls, contract: Contract, mean: np.ndarray, std: np.ndarray, clip: float,
                clock_mode: str, clock_horizon_s: float | None, layers: list,
-               nvec: tuple[int, ...]) -> QuantNet:
+               nvec: tuple[int, ...], levels: str = "absolute",
+               sampled: tuple[bool, ...] | None = None) -> QuantNet:
         d = contract.layout.size
         lo, hi = contract.bounds()
         lo = lo.astype(np.int64)
@@ -200,6 +287,18 @@ class QuantNet:
         unit = contract.units()
         o_clock = contract.layout.own_offsets["clock"]
         const = np.zeros(d, dtype=bool)  # columns that are a constant input
+        rel = None
+        if levels == "relative":
+            rel = _relative_columns(contract)
+            moved = rel[1] >= 0
+            e = ESTIMATE_SCALE * LIGHT_MAX
+            lo[moved], hi[moved], unit[moved] = -e, e, 1.0 / e
+            const[contract.layout.own_offsets["estimate"]] = True
+        elif levels != "absolute":
+            raise ValueError(f"unknown levels mode {levels!r}")
+        sampled = tuple(bool(x) for x in (sampled or (False,) * len(nvec)))
+        if len(sampled) != len(nvec):
+            raise ValueError(f"sampled has {len(sampled)} entries for {len(nvec)} components")
         if clock_mode == "mask":
             const[o_clock] = True
         elif clock_mode == "absolute":
@@ -242,6 +341,8 @@ class QuantNet:
             b[j] = int(np.rint(r * INPUT_Q * 2 ** s)) + (1 << s >> 1)
             if dmax * abs(a[j]) + abs(b[j]) >= 2 ** 31:
                 raise ValueError(f"input {j}: the integer map overflows")
+            if max(abs(lo[j]), abs(hi[j]), abs(c[j]), dmax) > 32767:
+                raise ValueError(f"input {j}: its integer range does not fit int16")
         qlayers = []
         in_q = INPUT_Q
         max_in = float(min(zclip, 32767))
@@ -257,12 +358,27 @@ class QuantNet:
             raise ValueError(f"the action head has {qlayers[-1].w.shape[0]} outputs, the "
                              f"action space {nvec}")
         return cls(contract, lo, hi, c, dlo, dhi, a, b, sh, zclip, tuple(qlayers), nvec,
-                   tanh_table())
+                   tanh_table(), sampled, *(rel if rel is not None else (None, None, None)))
 
     # ------------------------------------------------------------------ the reference
+    @property
+    def relative(self) -> bool:
+        return self.rel_mul is not None
+
+    def levels_view(self, q: np.ndarray) -> np.ndarray:
+        """Step 0 of the module docstring: ``q`` ``(n, D)`` with relative levels (a copy)."""
+        q = np.asarray(q, dtype=np.int64)
+        if not self.relative:
+            return q.copy()
+        ref = np.where(self.rel_ref >= 0, self.rel_ref, 0)
+        out = q * self.rel_mul - np.where(self.rel_ref >= 0, q[:, ref], 0)
+        gate = np.where(self.rel_gate >= 0, self.rel_gate, 0)
+        return np.where((self.rel_gate >= 0) & (q[:, gate] == 0), 0, out)
+
     def inputs(self, q: np.ndarray) -> np.ndarray:
         """The quantised normalised inputs (x 1024) of robot observations ``q`` ``(n, D)``."""
-        x = np.clip(np.asarray(q, dtype=np.int64), self.in_lo, self.in_hi)
+        q = self.levels_view(np.atleast_2d(q))
+        x = np.clip(q, self.in_lo, self.in_hi)
         dd = np.clip(x - self.in_c, self.in_dlo, self.in_dhi)
         z = (dd * self.in_a + self.in_b) >> self.in_sh
         return np.clip(z, -self.zclip, self.zclip)
@@ -274,12 +390,18 @@ class QuantNet:
             x = layer.forward(x, self.table)
         return x
 
-    def act(self, q: np.ndarray) -> np.ndarray:
-        """Actions ``(n, 3)`` int64: the first maximum of every component's logits."""
+    def act(self, q: np.ndarray, u: np.ndarray | None = None) -> np.ndarray:
+        """Actions ``(n, 3)`` int64: the first maximum of every component's logits, or for a
+        sampled component its draw with the uniforms ``u`` ``(n, DRAWS)`` (component ``k``
+        uses ``u[:, k]``; needed when a component is sampled)."""
         lg = self.logits(np.atleast_2d(q))
+        if any(self.sampled) and u is None:
+            raise ValueError("this network samples a component: pass its uniforms u")
         out, o = [], 0
-        for n in self.splits:
-            out.append(np.argmax(lg[:, o:o + n], axis=1))
+        for k, n in enumerate(self.splits):
+            part = lg[:, o:o + n]
+            out.append(sample_q(part, np.atleast_2d(u)[:, k], self.exp) if self.sampled[k]
+                       else np.argmax(part, axis=1))
             o += n
         return np.stack(out, axis=1).astype(np.int64)
 
@@ -313,7 +435,13 @@ class QuantNet:
                f"#define KE_TANH_SHIFT {TANH_SHIFT}"]
         for k, n in enumerate(self.splits):
             out.append(f"#define KE_MLP_SPLIT{k} {n}")
+            out.append(f"#define KE_MLP_SAMPLED{k} {int(self.sampled[k])}")
         out.append(f"#define KE_MLP_N_SPLITS {len(self.splits)}")
+        out.append(f"#define KE_MLP_ANY_SAMPLED {int(any(self.sampled))}")
+        out.append(f"#define KE_MLP_RELATIVE {int(self.relative)}")
+        if any(self.sampled):
+            out.append(f"#define KE_EXP_N {len(self.exp)}")
+            out.append(f"#define KE_EXP_SHIFT {EXP_SHIFT}")
         out.append("")
         out.append(arr("int16_t", "ke_in_lo", self.in_lo))
         out.append(arr("int16_t", "ke_in_hi", self.in_hi))
@@ -324,6 +452,12 @@ class QuantNet:
         out.append(arr("int32_t", "ke_in_b", self.in_b, 8))
         out.append(arr("uint8_t", "ke_in_sh", self.in_sh))
         out.append(arr("int16_t", "ke_tanh", self.table))
+        if any(self.sampled):
+            out.append(arr("uint16_t", "ke_exp", self.exp))
+        if self.relative:
+            out.append(arr("int8_t", "ke_in_mul", self.rel_mul))
+            out.append(arr("int16_t", "ke_in_ref", self.rel_ref))
+            out.append(arr("int16_t", "ke_in_gate", self.rel_gate))
         calls = []
         for k, layer in enumerate(self.layers):
             out.append(arr("int8_t", f"ke_w{k}", layer.w, 25))

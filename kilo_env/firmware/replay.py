@@ -8,7 +8,8 @@
   build of ``paper.c`` with the same draws; the actions of both, step for step.
 - :func:`replay_ppo`: the same observations through the float policy (on the env's floats),
   the integer reference :class:`~kilo_env.firmware.qnet.QuantNet` and the host build of
-  ``mlp.c``.
+  ``mlp.c``, all three with the same seeded 16-bit uniforms for the components the export
+  samples (the float policy draws from its own probabilities with them).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from kilo_env.firmware.build import run_host_replay
-from kilo_env.firmware.contract import QuantisedDraws
+from kilo_env.firmware.contract import DRAW_SCALE, DRAWS, QuantisedDraws
 
 __all__ = ["Agreement", "Recording", "record", "replay_paper", "replay_ppo"]
 
@@ -114,19 +115,30 @@ def replay_paper(project: Any, rec: Recording) -> tuple[Agreement, np.ndarray, n
             np.stack(u_all))
 
 
-def replay_ppo(project: Any, rec: Recording) -> tuple[Agreement, np.ndarray]:
+def replay_ppo(project: Any, rec: Recording, seed: int = 0) -> tuple[Agreement, np.ndarray]:
     """Replay ``rec`` (recorded with any policy) through the float policy, the integer
-    reference and the host build of ``project`` (a ppo export); ``(agreement, q)``."""
+    reference and the host build of ``project`` (a ppo export), with uniforms from
+    ``seed``; ``(agreement, q)``."""
+    from kilo_env.firmware.qnet import sample_float
+
     contract = project.contract
     policy = project.ppo_policy
+    qnet = project.qnet
+    rng = np.random.default_rng(seed)
     q_all, ref_all, c_all, fl_all = [], [], [], []
     for e in range(len(rec.seeds)):
         q = contract.robot_trajectory(rec.obs[e])
         t, n, d = q.shape
-        policy.reset(0, n)
-        fl_all.append(np.stack([policy.act(rec.obs[e][k]) for k in range(t)]))
-        ref_all.append(project.qnet.act(q.reshape(-1, d)).reshape(t, n, 3))
-        c_all.append(run_host_replay(project.out, q))
+        u = rng.integers(0, DRAW_SCALE, size=(t, n, DRAWS), dtype=np.int64)
+        fl = np.empty((t, n, 3), dtype=np.int64)
+        for k in range(t):
+            probs = policy.probabilities(rec.obs[e][k])
+            for j, p in enumerate(probs):
+                fl[k, :, j] = (sample_float(p, u[k, :, j]) if qnet.sampled[j]
+                               else np.argmax(p, axis=1))
+        fl_all.append(fl)
+        ref_all.append(qnet.act(q.reshape(-1, d), u.reshape(-1, DRAWS)).reshape(t, n, 3))
+        c_all.append(run_host_replay(project.out, q, u))
         q_all.append(q)
     return (Agreement(np.stack(c_all), np.stack(ref_all), np.stack(fl_all)),
             np.stack(q_all))

@@ -54,7 +54,7 @@ def paper_recording(env):
     return record(env, PaperController.for_env(env), SEEDS, STEPS)
 
 
-def _random_run(path, clock: str = "mask", net_arch: tuple[int, ...] = (64, 64)):
+def _random_run(path, clock: str = "mask", net_arch: tuple[int, ...] = (64, 64), **config):
     """A real SB3 PPO run directory with random weights: the project's training env (so the
     VecNormalize statistics are the env's), an action head re-initialised with gain 1 (a
     decided policy, as after training, rather than SB3's near-uniform initial one)."""
@@ -68,7 +68,7 @@ def _random_run(path, clock: str = "mask", net_arch: tuple[int, ...] = (64, 64))
     cfg = TrainConfig(env={"field": "radial", "reward": "local"},
                       curriculum=[Stage(n_robots=10, max_cycles=300, fraction=1.0)],
                       n_slots=40, total_steps=1000, clock=clock, clock_horizon_s=300.0,
-                      ppo=PPOSettings(n_steps=16, batch_size=80, n_epochs=1,
+                      **config, ppo=PPOSettings(n_steps=16, batch_size=80, n_epochs=1,
                                       net_arch=list(net_arch)))
     venv = make_stage_env(cfg, 0, seed=0)
     torch.manual_seed(0)

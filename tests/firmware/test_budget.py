@@ -64,8 +64,11 @@ def test_the_estimate_is_the_avr_size_measurement(ppo_project, tmp_path):
     env = kilo_env.parallel_env(n_robots=N_ROBOTS, max_cycles=STEPS, field="radial")
     small = export_ppo(tmp_path / "p16", _random_run(tmp_path / "run16", net_arch=(16, 16)),
                        env=env)
-    for project in (ppo_project, small):
+    recipe_kind = export_ppo(tmp_path / "p64s", _random_run(
+        tmp_path / "run64s", levels="relative", deploy_sampling="motion"), env=env)
+    for project in (ppo_project, small, recipe_kind):
         measured = sizes(project.out)
-        fp = network_footprint(project.qnet.widths())
+        fp = network_footprint(project.qnet.widths(), sampled=sum(project.qnet.sampled),
+                               relative=project.qnet.relative)
         assert abs(measured.own_text - fp.flash_bytes) <= 32, (fp, measured)
         assert abs(measured.robot_ram - fp.ram_bytes) <= 32, (fp, measured)

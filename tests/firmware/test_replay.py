@@ -102,6 +102,31 @@ def test_learned_policy_with_an_absolute_clock(tmp_path):
     assert agreement.ref_vs_float >= FLOAT_AGREEMENT, agreement.per_part()
 
 
+def test_a_sampling_relative_policy_matches_with_the_same_uniforms(tmp_path):
+    """The recipe's kind of export: motion sampled, relative levels. The C, its integer
+    reference and the float policy draw the motion with the same uniforms."""
+    need_host()
+    import kilo_env
+    from kilo_env.firmware.export import export_ppo
+    from kilo_env.training.policy import PPOPolicy
+    from tests.firmware.conftest import _random_run
+
+    run = _random_run(tmp_path / "run", clock="absolute", levels="relative",
+                      deploy_sampling="motion")
+    env = kilo_env.parallel_env(n_robots=N_ROBOTS, max_cycles=STEPS, field="radial")
+    project = export_ppo(tmp_path / "fw", run, env=env)
+    assert project.qnet.sampled == (True, False, False) and project.qnet.relative
+    rec = record(env, PPOPolicy.for_env(run, env), SEEDS, 150)  # as deployed: sampled
+    agreement, _ = replay_ppo(project, rec)
+    assert agreement.c_vs_ref == agreement.robot_steps == 12_000
+    assert agreement.ref_vs_float >= FLOAT_AGREEMENT, agreement.per_part()
+    motions = np.bincount(agreement.c[..., 0].ravel(), minlength=4)
+    assert (motions > 0).all()  # a sampled walk: every motion occurs
+    other, _ = replay_ppo(project, rec, seed=1)  # other uniforms, other motions
+    assert (other.c[..., 0] != agreement.c[..., 0]).any()
+    np.testing.assert_array_equal(other.c[..., 1:], agreement.c[..., 1:])
+
+
 def _tie_trajectory(project, variant_seed: int, steps: int):
     """One robot's integer observations built step by step against ``PaperController`` so
     that the comparisons land on the C's integer thresholds: a neighbour exactly
