@@ -13,6 +13,7 @@ AEC form), ``raw_env`` (the ParallelEnv class). Importing the package registers
 
 :class:`kilo_env.task.Task` is the batched task behind both the ParallelEnv and the SB3
 VecEnv :class:`kilo_env.vec_env.KiloVecEnv` (an optional extra: ``kilo_env[training]``).
+Tianshou's face is :class:`kilo_env.tianshou_env.KiloTianshouEnv` (``kilo_env[tianshou]``).
 """
 
 from __future__ import annotations

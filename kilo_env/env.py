@@ -46,6 +46,10 @@ Names, as in PettingZoo's own environments: :func:`parallel_env` (this ParallelE
 :func:`env` (its AEC form, with PettingZoo's order-enforcing wrapper and an action check),
 :class:`raw_env` (the ParallelEnv class). ``parallel_env(flat_actions=True)`` (and ``env``)
 give every agent one ``Discrete(96)`` action instead (:class:`kilo_env.wrappers.FlatActions`).
+In the AEC form the robots still act simultaneously: the swarm steps when the last robot of a
+cycle has acted, and ``last()`` at a robot's turn is its observation and its reward since its
+previous turn. Tianshou's ``PettingZooEnv`` reads the ``rewards`` dict after each turn and the
+next robot's observation instead; Tianshou gets :class:`kilo_env.tianshou_env.KiloTianshouEnv`.
 ``import kilo_env`` registers ``kilo_env/kilobots-v0`` and variants with PettingZoo's registry
 (PettingZoo >= 1.28; ``pettingzoo.make("parallel", "kilo_env/kilobots_ramp-v0")``, ``"aec"``
 likewise; see :data:`REGISTERED`).
@@ -333,7 +337,8 @@ def parallel_env(*, flat_actions: bool = False, **kwargs: Any) -> raw_env | Flat
 def env(*, flat_actions: bool = False, **kwargs: Any) -> AECEnv:
     """The AEC form (PettingZoo's ``parallel_to_aec``, an immediate action check and the
     order-enforcing wrapper, as PettingZoo's own environments); keywords as
-    :func:`parallel_env`."""
+    :func:`parallel_env`. Read each robot's reward with ``last()`` at its turn (the module
+    docstring); for Tianshou use :class:`kilo_env.tianshou_env.KiloTianshouEnv`."""
     aec = parallel_to_aec_wrapper(parallel_env(flat_actions=flat_actions, **kwargs))
     return OrderEnforcingWrapper(ActionCheckWrapper(aec))
 

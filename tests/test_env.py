@@ -327,6 +327,44 @@ def test_aec_flat_actions_follow_the_flat_parallel_rule_at_once(bad):
         aec.step(good)
 
 
+# ---------------------------------------------------------------------- AEC rewards (issue 20)
+@pytest.mark.parametrize("flat", [False, True])
+def test_aec_last_gives_every_robot_its_own_rewards_and_observations(flat):
+    """PettingZoo's AEC reading: ``last()`` at a robot's turn is its observation and the
+    reward since its previous turn (the dead step after truncation included). Over a whole
+    episode every robot's summed ``last()`` reward equals its summed ParallelEnv reward for
+    the same seed and actions, and each turn's observation is that robot's (issue 20)."""
+    n, cycles, seed = 5, 30, 3
+    kwargs = dict(n_robots=n, max_cycles=cycles, reward="local", flat_actions=flat)
+    rng = np.random.default_rng(0)
+    actions = (rng.integers(0, 96, size=(cycles, n)) if flat
+               else rng.integers(0, [4, 6, 4], size=(cycles, n, 3)))
+    par = kilo_env.parallel_env(**kwargs)
+    obs, _ = par.reset(seed=seed)
+    names = list(par.possible_agents)
+    par_obs, par_sums = [obs], dict.fromkeys(names, 0.0)
+    for c in range(cycles):
+        obs, rewards, *_ = par.step({a: actions[c, i] for i, a in enumerate(names)})
+        par_obs.append(obs)
+        for a in names:
+            par_sums[a] += rewards[a]
+    assert len({round(s, 6) for s in par_sums.values()}) == n  # local shares: all differ
+
+    aec = kilo_env.env(**kwargs)
+    aec.reset(seed=seed)
+    sums, turns = dict.fromkeys(names, 0.0), dict.fromkeys(names, 0)
+    for agent in aec.agent_iter():
+        observation, reward, termination, truncation, _ = aec.last()
+        c = turns[agent]
+        np.testing.assert_array_equal(observation, par_obs[c][agent])
+        sums[agent] += reward
+        turns[agent] += 1
+        done = termination or truncation
+        aec.step(None if done else actions[c, names.index(agent)])
+    assert turns == dict.fromkeys(names, cycles + 1)  # every cycle and the dead step
+    assert sums == pytest.approx(par_sums, rel=1e-12, abs=0)
+
+
 # ---------------------------------------------------------------------- copies (issue 19)
 def _copies(env):
     import copy

@@ -50,6 +50,7 @@ LAYER_OF = {
     # env faces (the package root re-exports them and registers the PettingZoo names)
     "kilo_env": "env",
     "kilo_env.env": "env",
+    "kilo_env.tianshou_env": "env",
     "kilo_env.vec_env": "env",
     "kilo_env.wrappers": "env",
     "kilo_env.baselines": "controllers",
