@@ -21,6 +21,11 @@ metrics      ``env.metrics()`` (``kilo_env.measure.swarm_metrics``: errors, cove
              lambda2) of 1 swarm of 10,000 robots after reset and one step, in a fresh
              process; ``--metrics-1m`` adds 1,000,000 robots (targets: <= 0.5 s at 10,000,
              <= 10 s and peak memory < 4 GiB at 1,000,000)
+torchrl      the native TorchRL env ``KiloTorchRLEnv``, 64 swarms x 40 robots, whole episodes
+             from reset through ``step_and_maybe_reset`` (a collector's loop) -- against
+             ``KiloVecEnv`` (the same episodes) and TorchRL's ``PettingZooWrapper`` route (the
+             ParallelEnv, 1 swarm of 40 robots: it is one env per swarm), the three interleaved
+             rep by rep (targets: >= 0.5 x KiloVecEnv, >= 100 x the wrapper)
 ============ ===========================================================================
 
 The machine may be shared: the peers are measured in the same run (the ratios are what the
@@ -57,11 +62,13 @@ TARGETS = {
     "metrics_10k_s": 0.5,
     "metrics_1m_s": 10.0,
     "metrics_1m_memory_bytes": 4 * 1024**3,
+    "torchrl_vs_vecenv": 0.5,
+    "torchrl_vs_pz_wrapper": 100.0,
 }
 SCALING_N = (100, 200, 500, 1000, 2000, 5000, 10_000)
 METRICS_N = (10_000,)
 METRICS_BIG_N = 1_000_000
-ROWS = ("env", "vecenv", "big", "scaling", "training", "metrics")
+ROWS = ("env", "vecenv", "big", "scaling", "training", "metrics", "torchrl")
 
 
 # =========================================================================== helpers
@@ -97,6 +104,27 @@ def measure(step: Callable[[], Any], agents_per_step: int, warmup: int, reps: in
     }
 
 
+def measure_interleaved(runs: dict[str, tuple[Callable[[], Any], int]], reps: int
+                        ) -> dict[str, dict[str, float]]:
+    """Median over ``reps`` rounds of one call of every ``runs[name] = (call, agent_steps)``,
+    the calls interleaved round by round (a load change hits them all alike)."""
+    walls: dict[str, list[float]] = {k: [] for k in runs}
+    cpus: dict[str, list[float]] = {k: [] for k in runs}
+    for _ in range(reps):
+        for name, (call, _) in runs.items():
+            w0, c0 = time.perf_counter(), time.process_time()
+            call()
+            walls[name].append(time.perf_counter() - w0)
+            cpus[name].append(time.process_time() - c0)
+    out = {}
+    for name, (_, agent_steps) in runs.items():
+        wall, cpu = statistics.median(walls[name]), statistics.median(cpus[name])
+        out[name] = {"rate": agent_steps / wall, "rate_cpu": agent_steps / max(cpu, 1e-12),
+                     "call_s": wall, "reps": reps,
+                     "spread": (max(walls[name]) - min(walls[name])) / wall}
+    return out
+
+
 def machine() -> dict[str, Any]:
     """nproc, CPU model, versions."""
     model = platform.processor() or platform.machine()
@@ -119,7 +147,8 @@ def machine() -> dict[str, Any]:
         "backend": kb.get_backend(),
         "load_start": _load(),
     }
-    for name in ("scipy", "torch", "vmas", "mpe2", "pettingzoo", "stable_baselines3"):
+    for name in ("scipy", "torch", "torchrl", "vmas", "mpe2", "pettingzoo",
+                 "stable_baselines3"):
         try:
             module = __import__(name)
             info[name] = getattr(module, "__version__", "?")
@@ -270,6 +299,72 @@ def _bench_vmas(num_envs: int, n_agents: int, reps: int, steps: int) -> dict[str
         res = measure(step, num_envs * n_agents, warmup=2, reps=reps, steps=steps)
     res["torch_threads"] = torch.get_num_threads()
     return res
+
+
+def bench_torchrl(reps: int, peers: bool, length: int = 1200) -> dict[str, Any]:
+    """KiloTorchRLEnv 64 x 40 against KiloVecEnv 64 x 40 (whole episodes of ``length`` steps
+    from reset) and TorchRL's PettingZooWrapper over the ParallelEnv 1 x 40 (``length // 6``
+    steps per round), interleaved round by round."""
+    try:
+        import torch
+        from torchrl.envs.libs.pettingzoo import PettingZooWrapper
+
+        from kilo_env.torchrl_env import GROUP, KiloTorchRLEnv
+    except ImportError as exc:
+        raise PeerMissing("the torchrl row needs torchrl: pip install 'kilo_env[torchrl]'"
+                          ) from exc
+    import warnings
+
+    import kilo_env
+    from kilo_env.vec_env import KiloVecEnv
+
+    out: dict[str, Any] = {"load_before": _load(), "length": length}
+    b, n = 64, 40
+    key = (GROUP, "action")
+    env = KiloTorchRLEnv(n_swarms=b, n_robots=n, max_cycles=length)
+    venv = KiloVecEnv(n_swarms=b, n_robots=n, max_cycles=length)
+    acts = _random_actions(np.random.default_rng(1), (min(length, 1200), b * n))
+    tacts = torch.from_numpy(acts.reshape(len(acts), b, n, 3))
+
+    def native_episode() -> None:
+        env.set_seed(0)
+        td = env.reset()
+        for t in range(length):
+            td.set(key, tacts[t % len(tacts)])
+            _, td = env.step_and_maybe_reset(td)
+
+    venv.seed(0)
+    venv.reset()
+    td = env.reset()
+    for t in range(20):  # compile the kernels, warm both paths
+        venv.step(acts[t])
+        td.set(key, tacts[t])
+        _, td = env.step_and_maybe_reset(td)
+    runs = {"native": (native_episode, b * n * length),
+            "vecenv": (_episode_runner(venv, acts, length), b * n * length)}
+    if peers:
+        with warnings.catch_warnings():  # "tested with PettingZoo 1.24.3"
+            warnings.simplefilter("ignore", UserWarning)
+            penv = PettingZooWrapper(env=kilo_env.parallel_env(n_robots=n, max_cycles=10**9),
+                                     categorical_actions=True, use_mask=False, seed=0)
+        psteps = max(20, length // 6)
+        pacts = torch.from_numpy(_random_actions(np.random.default_rng(2), (psteps, n)))
+        state = {"td": penv.reset()}
+
+        def pz_steps() -> None:
+            td = state["td"]
+            for t in range(psteps):
+                td.set(key, pacts[t])
+                _, td = penv.step_and_maybe_reset(td)
+            state["td"] = td
+
+        pz_steps()  # warm-up
+        runs["pz_wrapper"] = (pz_steps, n * psteps)
+    with torch.no_grad():
+        res = measure_interleaved(runs, reps)
+    out.update(native=res["native"], vecenv=res["vecenv"], pz_wrapper=res.get("pz_wrapper"),
+               torch_threads=torch.get_num_threads(), load_after=_load())
+    return out
 
 
 def _core_stepper(b: int, n: int, seed: int = 0, motion: bool = True
@@ -567,6 +662,19 @@ def summarise(res: dict[str, Any]) -> list[dict[str, Any]]:
             rows.append({"row": f"metrics() 1 swarm x {n:,} [ms]",
                          "measured": 1e3 * run["median_s"], "reference": None, "target": "-",
                          "ratio": None})
+    if "torchrl" in res:
+        r = res["torchrl"]
+        native, vec = r["native"]["rate"], r["vecenv"]["rate"]
+        peer = (r.get("pz_wrapper") or {}).get("rate")
+        rows.append({"row": "torchrl native 64x40 vs KiloVecEnv 64x40, agent-steps/s",
+                     "measured": native, "reference": vec,
+                     "target": f">= {t['torchrl_vs_vecenv']:.1f} x KiloVecEnv",
+                     "ratio": native / vec / t["torchrl_vs_vecenv"]})
+        rows.append({"row": "torchrl native 64x40 vs PettingZooWrapper 1x40",
+                     "measured": native, "reference": peer,
+                     "target": f">= {t['torchrl_vs_pz_wrapper']:.0f} x wrapper",
+                     "ratio": None if peer is None else native / peer
+                     / t["torchrl_vs_pz_wrapper"]})
     if res.get("training"):
         r = res["training"]
         rows.append({"row": "training: env share of PPO wall time [%]",
@@ -626,6 +734,19 @@ def print_report(res: dict[str, Any], file=sys.stdout) -> None:
                  if run.get("metrics_peak_rss_bytes") else "")
               + f"), numpy's traced peak of one call {run['traced_peak_bytes'] / 2**20:,.0f} "
               "MiB", file=file)
+    if "torchrl" in res:
+        r = res["torchrl"]
+        pz = r.get("pz_wrapper") or {}
+        native, vec = r["native"], r["vecenv"]
+        line = (f"  torchrl ({r['length']}-step episodes, interleaved, {native['reps']} rounds):"
+                f" native {_fmt_rate(native['rate'])} (cpu {_fmt_rate(native['rate_cpu'])}), "
+                f"KiloVecEnv {_fmt_rate(vec['rate'])} (cpu {_fmt_rate(vec['rate_cpu'])}), "
+                f"PettingZooWrapper 1x40 {_fmt_rate(pz.get('rate'))} "
+                f"(cpu {_fmt_rate(pz.get('rate_cpu'))}); native / KiloVecEnv "
+                f"{native['rate'] / vec['rate']:.2f}")
+        if pz:
+            line += f", native / wrapper {native['rate'] / pz['rate']:.0f}"
+        print(line, file=file)
     if res.get("training"):
         r = res["training"]
         print(f"  training: {r['agent_steps']:,} agent-steps in {r['wall_s']:.1f} s "
@@ -722,6 +843,12 @@ def run(args: argparse.Namespace) -> int:
     if "metrics" in args.rows:
         sizes = METRICS_N + ((METRICS_BIG_N,) if getattr(args, "metrics_1m", False) else ())
         res["metrics"] = bench_metrics(reps, sizes)
+    if "torchrl" in args.rows:
+        try:
+            res["torchrl"] = bench_torchrl(reps, peers, length=240 if args.quick else 1200)
+        except PeerMissing as exc:
+            print(f"kilo-env bench: error: {exc}", file=sys.stderr)
+            return 2
     res["machine"]["load_end"] = _load()
     print_report(res)
     if args.json:

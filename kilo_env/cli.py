@@ -56,7 +56,8 @@ OPTIONAL_EXTRAS = {
     "torch": "training", "stable_baselines3": "training", "sb3_contrib": "training",
     "tensorboard": "training", "supersuit": "training", "rich": "training",
     "ray": "scale", "matplotlib": "plots", "imageio": "plots", "imageio_ffmpeg": "plots",
-    "pygame": "human", "mpe2": "bench", "vmas": "bench",
+    "pygame": "human", "mpe2": "bench", "vmas": "bench", "torchrl": "torchrl",
+    "tensordict": "torchrl",
 }
 """Top-level modules of the optional extras (pyproject ``[project.optional-dependencies]``):
 a command that needs a missing one says which extra to install."""

@@ -191,13 +191,23 @@ class Task:
         """Global state ``(6 N,)`` float32 of one swarm: per robot x / h, y / h, cos, sin of
         heading, estimate / 1023, light / 1023 (``h`` the ROI's half-width)."""
         b = self._swarm(swarm)
+        return self._states(slice(b, b + 1))[0]
+
+    def states(self) -> np.ndarray:
+        """The :meth:`state` of every swarm, ``(B, 6 N)`` float32."""
+        return self._states(slice(None))
+
+    def _states(self, which: slice) -> np.ndarray:
         sim, h = self.sim, self.sim.field.roi_half_width_m
-        st = np.stack(
-            [sim.pos[b, :, 0] / h, sim.pos[b, :, 1] / h, np.cos(sim.heading[b]),
-             np.sin(sim.heading[b]), sim.estimate[b] / LIGHT_MAX, sim.light[b] / LIGHT_MAX],
-            axis=-1,
-        )
-        return st.astype(np.float32).reshape(-1)
+        pos, heading = sim.pos[which], sim.heading[which]
+        st = np.empty((*heading.shape, 6), dtype=np.float32)  # each column cast once
+        st[..., 0] = pos[..., 0] / h
+        st[..., 1] = pos[..., 1] / h
+        st[..., 2] = np.cos(heading)
+        st[..., 3] = np.sin(heading)
+        st[..., 4] = sim.estimate[which] / LIGHT_MAX
+        st[..., 5] = sim.light[which] / LIGHT_MAX
+        return st.reshape(st.shape[0], -1)
 
     def state_space(self) -> spaces.Box:
         """The Box of :meth:`state`."""

@@ -21,7 +21,7 @@ from pettingzoo.utils.wrappers import BaseParallelWrapper
 
 from kilo_env.checks import is_int
 
-__all__ = ["FlatActions", "check_flat_action", "flat_index", "unflatten"]
+__all__ = ["FlatActions", "action_table", "check_flat_action", "flat_index", "unflatten"]
 
 
 def check_flat_action(agent: str, action: Any, n_actions: int) -> int:
@@ -41,6 +41,13 @@ def check_flat_action(agent: str, action: Any, n_actions: int) -> int:
 def flat_index(action: Any, nvec: np.ndarray) -> int:
     """The ``Discrete`` index of a ``MultiDiscrete(nvec)`` action."""
     return int(np.ravel_multi_index(tuple(int(x) for x in action), tuple(int(n) for n in nvec)))
+
+
+def action_table(nvec: np.ndarray) -> np.ndarray:
+    """Every ``Discrete`` index's ``MultiDiscrete(nvec)`` action at once: int64
+    ``(prod(nvec), len(nvec))``, row ``a`` the action of index ``a``."""
+    shape = tuple(int(n) for n in nvec)
+    return np.stack(np.unravel_index(np.arange(int(np.prod(shape))), shape), -1).astype(np.int64)
 
 
 def unflatten(index: Any, nvec: np.ndarray) -> np.ndarray:
@@ -63,9 +70,7 @@ class FlatActions(BaseParallelWrapper):
         self.n_actions = int(np.prod(self.nvec))
         space = spaces.Discrete(self.n_actions)
         self.action_spaces = dict.fromkeys(env.possible_agents, space)
-        # every action index at once: row a is the MultiDiscrete action of index a
-        self._table = np.stack(np.unravel_index(np.arange(self.n_actions),
-                                                tuple(self.nvec.tolist())), -1).astype(np.int64)
+        self._table = action_table(self.nvec)  # row a: the MultiDiscrete action of index a
         self.metadata = dict(env.metadata, name=f"{env.metadata.get('name', 'env')}_flat")
 
     def action_space(self, agent: str) -> spaces.Discrete:
