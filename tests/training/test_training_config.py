@@ -87,6 +87,35 @@ def test_clock_transform_and_stage_env():
     assert rew.shape == (cfg.n_slots,)
 
 
+def test_relative_levels_are_invariant_to_a_level_shift_and_deployed_as_trained(tmp_path):
+    """``levels="relative"``: the policy's view does not change when every level (readings,
+    own and neighbour estimates) moves by the same amount; absent neighbours stay 0; the
+    training env and a saved policy see the same view."""
+    cfg = tiny_config(levels="relative", norm_obs=False)
+    venv = make_stage_env(cfg, 1, seed=0)
+    view = venv.venv.venv
+    raw = view.base.reset()
+    lay = view.base.layout
+    own, nbo = lay.own_offsets, lay.neighbour_offsets
+    shifted = raw.copy()
+    blocks = shifted[:, lay.own_size:].reshape(len(raw), lay.max_neighbours, -1)
+    shifted[:, own["light"]] += 0.1
+    shifted[:, own["estimate"]] += 0.1
+    blocks[..., nbo["estimate"]] += 0.1 * blocks[..., nbo["present"]]
+    shifted[:, lay.own_size:] = blocks.reshape(len(raw), -1)
+    a, b = view._view(raw), view._view(shifted)
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    assert not np.allclose(transform_observations(raw, "episode", 1.0, 1.0),
+                           transform_observations(shifted, "episode", 1.0, 1.0))
+    assert (a[:, own["estimate"]] == 0).all()
+    nb = a[:, lay.own_size:].reshape(len(raw), lay.max_neighbours, -1)
+    assert (nb[..., nbo["estimate"]][nb[..., nbo["present"]] == 0] == 0).all()
+    with pytest.raises(ValueError, match="levels must be one of"):
+        tiny_config(levels="shifted")
+    with pytest.raises(ValueError, match="needs the env's observation layout"):
+        transform_observations(raw, "episode", 1.0, 1.0, "relative")
+
+
 def test_shared_reward_terms_add_the_swarm_value_to_every_robot():
     plain = make_stage_env(tiny_config(norm_reward=False), 1, seed=0)
     mixed = make_stage_env(tiny_config(norm_reward=False, shared_reward_weights={"lost": 2.0}),
@@ -115,7 +144,10 @@ def test_the_recipes_actor_fits_the_kilobot():
     env = kilo_env.parallel_env(**base.stage_env_kwargs(0))
     n_in = env.observation_space(env.possible_agents[0]).shape[0]
     n_out = int(sum(env.action_space(env.possible_agents[0]).nvec))
-    fit = check_network_fits([n_in, *base.ppo.net_arch, n_out])
+    from kilo_env.firmware.export import footprint_options
+
+    fit = check_network_fits([n_in, *base.ppo.net_arch, n_out], **footprint_options(base))
+    assert footprint_options(base)["sampled"] == 1  # the motion is drawn on the robot too
     assert fit.flash_bytes <= 22_864
     assert base.select_episodes > 0 and base.warm_start_settings()["dagger_rounds"] > 0
 
