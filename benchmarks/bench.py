@@ -21,6 +21,10 @@ metrics      ``env.metrics()`` (``kilo_env.measure.swarm_metrics``: errors, cove
              lambda2) of 1 swarm of 10,000 robots after reset and one step, in a fresh
              process; ``--metrics-1m`` adds 1,000,000 robots (targets: <= 0.5 s at 10,000,
              <= 10 s and peak memory < 4 GiB at 1,000,000)
+coldstart    a first run in a fresh process with an empty numba cache (``NUMBA_CACHE_DIR`` a
+             new directory): ``import kilo_env``, then the first ``reset`` + ``step`` of the
+             default ParallelEnv (compiling the kernels it uses); then the same again with
+             that cache filled (warm) (target: <= 15 s cold)
 torchrl      the native TorchRL env ``KiloTorchRLEnv``, 64 swarms x 40 robots, whole episodes
              from reset through ``step_and_maybe_reset`` (a collector's loop) -- against
              ``KiloVecEnv`` (the same episodes) and TorchRL's ``PettingZooWrapper`` route (the
@@ -64,11 +68,12 @@ TARGETS = {
     "metrics_1m_memory_bytes": 4 * 1024**3,
     "torchrl_vs_vecenv": 0.5,
     "torchrl_vs_pz_wrapper": 100.0,
+    "coldstart_s": 15.0,
 }
 SCALING_N = (100, 200, 500, 1000, 2000, 5000, 10_000)
 METRICS_N = (10_000,)
 METRICS_BIG_N = 1_000_000
-ROWS = ("env", "vecenv", "big", "scaling", "training", "metrics", "torchrl")
+ROWS = ("env", "vecenv", "big", "scaling", "training", "metrics", "torchrl", "coldstart")
 
 
 # =========================================================================== helpers
@@ -431,6 +436,58 @@ def bench_big(reps: int, steps: int, n: int = 10_000) -> dict[str, Any]:
     return out
 
 
+_COLDSTART_CHILD = """
+import json, resource, sys, time
+t0 = time.perf_counter()
+import kilo_env
+t1 = time.perf_counter()
+env = kilo_env.parallel_env()
+env.reset(seed=0)
+env.step({a: env.action_space(a).sample() for a in env.agents})
+t2 = time.perf_counter()
+ru = resource.getrusage(resource.RUSAGE_SELF)
+print(json.dumps({"import_s": t1 - t0, "first_step_s": t2 - t1,
+                  "cpu_s": ru.ru_utime + ru.ru_stime}))
+"""
+
+
+def _coldstart_run(cache_dir: str) -> dict[str, Any]:
+    """One fresh process of :data:`_COLDSTART_CHILD` with ``NUMBA_CACHE_DIR=cache_dir``."""
+    import subprocess
+
+    env = {k: v for k, v in os.environ.items() if k != "PYTEST_CURRENT_TEST"}
+    env["NUMBA_CACHE_DIR"] = cache_dir
+    w0 = time.perf_counter()
+    proc = subprocess.run([sys.executable, "-c", _COLDSTART_CHILD], env=env, check=True,
+                          capture_output=True, text=True)
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    res["wall_s"] = time.perf_counter() - w0  # with the interpreter's own start
+    res["notice"] = "compiling" in proc.stderr
+    return res
+
+
+def bench_coldstart(reps: int = 1) -> dict[str, Any]:
+    """Import and first ``reset`` + ``step`` in fresh processes: ``reps`` times with an empty
+    numba cache (cold; the median is reported), then once with the cache the last one
+    filled (warm)."""
+    import tempfile
+
+    out: dict[str, Any] = {"load_before": _load()}
+    colds = []
+    with tempfile.TemporaryDirectory(prefix="kilo_env_cold_") as root:
+        for r in range(reps):
+            cache = os.path.join(root, str(r))
+            os.mkdir(cache)
+            colds.append(_coldstart_run(cache))
+        out["warm"] = _coldstart_run(cache)
+    out["cold_runs"] = colds
+    out["cold"] = {k: statistics.median(c[k] for c in colds)
+                   for k in ("import_s", "first_step_s", "cpu_s", "wall_s")}
+    out["cold"]["notice"] = all(c["notice"] for c in colds)
+    out["load_after"] = _load()
+    return out
+
+
 def _swarm_config(n: int):
     """``SwarmConfig(n_robots=n)``; above the config's bound on ``n_robots`` (a memory guard
     for the (B, N, K) arrays of training) that bound is lifted for this measurement only."""
@@ -675,6 +732,12 @@ def summarise(res: dict[str, Any]) -> list[dict[str, Any]]:
                      "target": f">= {t['torchrl_vs_pz_wrapper']:.0f} x wrapper",
                      "ratio": None if peer is None else native / peer
                      / t["torchrl_vs_pz_wrapper"]})
+    if "coldstart" in res:
+        r = res["coldstart"]["cold"]
+        total = r["import_s"] + r["first_step_s"]
+        rows.append({"row": "cold start: import + first reset and step [s]", "measured": total,
+                     "reference": None, "target": "<= 15",
+                     "ratio": t["coldstart_s"] / max(total, 1e-9)})
     if res.get("training"):
         r = res["training"]
         rows.append({"row": "training: env share of PPO wall time [%]",
@@ -747,6 +810,14 @@ def print_report(res: dict[str, Any], file=sys.stdout) -> None:
         if pz:
             line += f", native / wrapper {native['rate'] / pz['rate']:.0f}"
         print(line, file=file)
+    if "coldstart" in res:
+        r = res["coldstart"]
+        for name in ("cold", "warm"):
+            c = r[name]
+            print(f"  coldstart, {name} cache: import {c['import_s']:.2f} s, first reset + step "
+                  f"{c['first_step_s']:.2f} s (process cpu {c['cpu_s']:.2f} s, wall with the "
+                  f"interpreter's start {c['wall_s']:.2f} s)"
+                  + (f", median of {len(r['cold_runs'])}" if name == "cold" else ""), file=file)
     if res.get("training"):
         r = res["training"]
         print(f"  training: {r['agent_steps']:,} agent-steps in {r['wall_s']:.1f} s "
@@ -810,6 +881,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the kilo_env backend (default: KILO_ENV_BACKEND or numba)")
     parser.add_argument("--training-rollouts", type=int, default=3,
                         help="PPO rollouts of the training row")
+    parser.add_argument("--coldstart-reps", type=int, default=1,
+                        help="cold runs of the coldstart row (median; each compiles everything)")
     parser.add_argument("--metrics-1m", action="store_true",
                         help="the metrics row also at 1,000,000 robots (~2 GiB, a few minutes)")
 
@@ -843,6 +916,8 @@ def run(args: argparse.Namespace) -> int:
     if "metrics" in args.rows:
         sizes = METRICS_N + ((METRICS_BIG_N,) if getattr(args, "metrics_1m", False) else ())
         res["metrics"] = bench_metrics(reps, sizes)
+    if "coldstart" in args.rows:
+        res["coldstart"] = bench_coldstart(max(1, int(args.coldstart_reps)))
     if "torchrl" in args.rows:
         try:
             res["torchrl"] = bench_torchrl(reps, peers, length=240 if args.quick else 1200)

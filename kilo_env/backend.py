@@ -30,10 +30,44 @@ THREADS_VAR = "KILO_ENV_THREADS"
 
 try:  # pragma: no cover - exercised by whichever environment runs the tests
     import numba
-    from numba import njit, prange
+    from numba import njit as _numba_njit
+    from numba import prange
+    from numba.core import errors as _numba_errors
+    from numba.core import types as _numba_types
 
     HAVE_NUMBA = True
     NUMBA_VERSION = numba.__version__
+
+    def _unliteral_calls(dispatcher):
+        """Let ``dispatcher``, called from compiled code, compile for plain types only.
+
+        numba types a constant argument (``f(x, 0)``, or a counter that starts at 0 and is
+        carried round a loop) as a literal and compiles the callee once for the literal and
+        again for ``int64``: on a cold start about a third of the compile time went to such
+        copies. The literal is dropped before compiling (a literal converts to its plain
+        type, so the one compiled copy serves every caller); a callee that needs the literal
+        to type (a tuple index) still gets it."""
+        typed = dispatcher.get_call_template
+
+        def get_call_template(args, kws):
+            plain_args = tuple(_numba_types.unliteral(a) for a in args)
+            plain_kws = {k: _numba_types.unliteral(v) for k, v in kws.items()}
+            if plain_args == tuple(args) and plain_kws == kws:
+                return typed(args, kws)
+            try:
+                return typed(plain_args, plain_kws)
+            except _numba_errors.TypingError:
+                return typed(args, kws)
+
+        dispatcher.get_call_template = get_call_template
+        return dispatcher
+
+    def njit(*args, **kwargs):
+        """``numba.njit``, with the callee typed for plain (non-literal) arguments when
+        called from compiled code (:func:`_unliteral_calls`)."""
+        if args and callable(args[0]):
+            return _unliteral_calls(_numba_njit(*args, **kwargs))
+        return lambda f: _unliteral_calls(_numba_njit(*args, **kwargs)(f))
 except ImportError:  # pragma: no cover
     HAVE_NUMBA = False
     NUMBA_VERSION = None
@@ -55,16 +89,24 @@ _noticed = False
 def compile_notice(stream: Any = None) -> bool:
     """Print one line (to stderr) the first time in a process the numba backend is used while
     kilo_env's kernel cache is empty, so a first run does not look hung; True if printed.
-    The cache is where numba keeps it: ``NUMBA_CACHE_DIR`` or the package's ``__pycache__``.
-    Silent while pytest runs a test (``PYTEST_CURRENT_TEST``), where tests assert on stderr,
-    unless ``stream`` is given."""
+    The cache is where numba keeps it: ``NUMBA_CACHE_DIR``, the package's ``__pycache__``,
+    or (a package numba cannot write to, as a read-only site-packages) numba's user-wide cache
+    directory. Silent while pytest runs a test (``PYTEST_CURRENT_TEST``), where tests assert
+    on stderr, unless ``stream`` is given."""
     global _noticed
     if _noticed or not HAVE_NUMBA or (stream is None and "PYTEST_CURRENT_TEST" in os.environ):
         return False
     _noticed = True
     package = Path(__file__).resolve().parent
-    root = Path(os.environ["NUMBA_CACHE_DIR"]) if os.environ.get("NUMBA_CACHE_DIR") else package
-    if any(root.rglob("*.nbi")):
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        roots = [Path(os.environ["NUMBA_CACHE_DIR"])]
+    else:
+        roots = [package]
+        if not os.access(package, os.W_OK):  # numba then caches under the user's cache dir
+            from numba.misc.appdirs import AppDirs
+
+            roots.append(Path(AppDirs(appname="numba", appauthor=False).user_cache_dir))
+    if any(any(root.rglob("*.nbi")) for root in roots if root.is_dir()):
         return False
     print(_COMPILE_NOTICE, file=stream or sys.stderr, flush=True)
     return True

@@ -239,7 +239,7 @@ def no_seed():
     return (empty, empty, 0, 0, 0, np.empty((0, 2)), -1.0)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def resolve_one(p, prm, ncand, built, stamp, ints, floats, stats, seed):
     """Contact passes of one swarm ``p`` ``(N, 2)``, in place (see :func:`resolve_contacts`).
 

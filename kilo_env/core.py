@@ -488,7 +488,7 @@ class SwarmSim:
                 return
             tables = messages.empty_tables(len(idx), self.n_robots, k)
             messages.deliver_kernel(links.i, links.j, links.dist, u, g, prm, est,
-                                    self.signal[idx], tables, radio, got)
+                                    self.signal[idx], tuple(tables), radio, got)
             box = inbox.Inbox(*(part[idx] for part in self.inbox))
             inbox.merge_kernel(links.i, links.j, u, got, est, *box)
         else:

@@ -424,7 +424,7 @@ def deliver_numpy(links: Pairs, u: np.ndarray, g: np.ndarray, prm: MessageParams
 # =========================================================================== numba kernels
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, radio, got):
     """:func:`deliver_kernel` for swarms ``lo .. hi - 1``; their links are
     ``offs[s] .. offs[s + 1]`` (both robots of a link are in one swarm)."""
@@ -501,8 +501,7 @@ def _deliver_swarms(lo, hi, offs, li, lj, ld, u, g, prm, est, sig, tables, radio
                     nb_sig[b, k, q] = 0
 
 
-@njit(cache=True)
-def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables, radio, got):
+def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables, radio, got) -> None:
     """Deliver messages over links ``(li, lj, ld)`` (flat indices ``b * N + k`` over the
     swarms of the ``(M, N)`` arrays, sorted) and fill ``tables`` (:class:`Tables`) in place,
     as :func:`deliver_numpy`.
@@ -513,10 +512,11 @@ def deliver_kernel(li, lj, ld, u, g, prm, est, sig, tables, radio, got):
     K nearest by that distance, ties in message order (numpy's stable lexsort). ``prm`` and
     ``tables`` may be plain tuples (cheaper to call: :func:`kilo_env.backend.plain`). ``radio``:
     :class:`RadioInputs` as a plain tuple (read by the models other than the default).
-    ``got`` (``2 L`` bools) receives which messages got through."""
+    ``got`` (``2 L`` bools) receives which messages got through. One :func:`deliver_chunk`
+    over every swarm (the serial and the threaded delivery share one compiled kernel)."""
     m_sw = tables[0].shape[0]
     offs = swarm_offsets(li, m_sw, tables[0].shape[1])
-    _deliver_swarms(0, m_sw, offs, li, lj, ld, u, g, prm, est, sig, tables, radio, got)
+    deliver_chunk(0, m_sw, offs, li, lj, ld, u, g, prm, est, sig, tables, radio, got)
 
 
 @njit(cache=True, nogil=True)

@@ -152,7 +152,8 @@ def _grow(a, need):
     if need <= a.shape[0]:
         return a
     b = np.empty(max(need, 2 * a.shape[0]), a.dtype)
-    b[: a.shape[0]] = a
+    for k in range(a.shape[0]):  # a loop: a slice assignment compiles numba's shape-error text
+        b[k] = a[k]
     return b
 
 

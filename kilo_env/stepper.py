@@ -5,8 +5,10 @@ Owns: :class:`StepParams` (every scalar of the step kernels, built once from a
 a step reads and writes) and :func:`step` (:func:`step_kernel` / :func:`step_parallel`),
 which run the stage kernels of :mod:`kilo_env.estimates`, :mod:`kilo_env.motion`,
 :mod:`kilo_env.contacts` and :mod:`kilo_env.pairs` swarm by swarm in one compiled call
-(numba inlines them). It holds no physics of its own; the numpy backend runs the same stages
-one after another in :class:`kilo_env.core.SwarmSim`.
+(numba inlines the small ones; the contact passes, :func:`kilo_env.contacts.resolve_one`,
+stay one compiled function that the reset's :func:`kilo_env.contacts.resolve_batch` shares,
+so a first run compiles them once). It holds no physics of its own; the numpy backend runs
+the same stages one after another in :class:`kilo_env.core.SwarmSim`.
 
 Only for speed: a swarm whose positions are those its current links were found at seeds its
 first contact candidate list from those links (a superset of the candidates) instead of
@@ -91,7 +93,7 @@ def _named(prm, st):
                        prm[3], prm[4], prm[5], prm[6], prm[7]), StepState(*st))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, stats, link_cap):
     """Swarms ``lo .. hi - 1`` of :func:`step_kernel`; returns their links (flat indices, in
     order) as ``(i, j, dist, count)`` buffers."""
@@ -174,25 +176,24 @@ def _step_chunk(lo, hi, prm, st, offs, new_est, new_cnt, new_head, stats, link_c
     return oi, oj, od, cnt
 
 
-@njit(cache=True)
-def step_kernel(prm_t, st_t):
+def step_kernel(prm_t: tuple, st_t: tuple):
     """Estimate update, motion with contacts after every substep, and the new true links.
 
     ``prm_t``, ``st_t``: the plain tuples of a :class:`StepParams` and a :class:`StepState`.
     Writes ``pos``, ``signal``, ``last_action`` and ``links_pos`` of ``st`` in place; returns
     the new ``(estimate, sample_count, heading)``, the links ``(i, j, dist)`` and the contact
-    counters (:data:`kilo_env.contacts.CONTACT_STATS`). Swarm by swarm, in one thread."""
-    prm, st = _named(prm_t, st_t)
-    b = st.pos.shape[0]
-    n = st.pos.shape[1]
+    counters (:data:`kilo_env.contacts.CONTACT_STATS`). Swarm by swarm, in one thread: one
+    :func:`step_chunk` over every swarm (one compiled kernel for the serial and the threaded
+    step, a first run compiles it once)."""
+    st = StepState(*st_t)
+    b, n = st.pos.shape[:2]
     new_est = np.empty((b, n))
     new_cnt = np.empty((b, n), np.int64)
     new_head = np.empty((b, n))
-    stats = np.zeros(8, np.int64)
     offs = swarm_offsets(st.links_i, b, n)
-    li, lj, ld, cnt = _step_chunk(0, b, prm, st, offs, new_est, new_cnt, new_head, stats,
-                                  max(64, 4 * b * n))
-    return new_est, new_cnt, new_head, li[:cnt].copy(), lj[:cnt].copy(), ld[:cnt].copy(), stats
+    li, lj, ld, stats = step_chunk(0, b, prm_t, st_t, offs, new_est, new_cnt, new_head,
+                                   max(64, 4 * b * n))
+    return new_est, new_cnt, new_head, li.copy(), lj.copy(), ld.copy(), stats
 
 
 @njit(cache=True, nogil=True)

@@ -354,6 +354,63 @@ def test_bench_arguments_and_summary_without_timing():
     assert rows["1 swarm x 10"]["ratio"] == pytest.approx(2.0)
 
 
+def test_bench_coldstart_row_summary_and_report_without_timing():
+    """The coldstart row (``--rows coldstart``) is summarised against its 15 s target and
+    printed with both caches; no process is started here."""
+    import io
+
+    from kilo_env.benchmarks import bench
+
+    run = {"import_s": 1.0, "first_step_s": 9.0, "cpu_s": 10.5, "wall_s": 10.2, "notice": True}
+    fake = {"machine": {"nproc": 2, "cpu": "x", "python": "3", "numpy": "2", "numba": "0",
+                        "backend": "numba", "load_start": 1.0},
+            "coldstart": {"cold": dict(run), "warm": dict(run, first_step_s=0.5),
+                          "cold_runs": [run]}}
+    (row,) = bench.summarise(fake)
+    assert row["row"].startswith("cold start") and row["ratio"] == pytest.approx(1.5)
+    assert row["met"] is True
+    fake["coldstart"]["cold"]["first_step_s"] = 20.0
+    assert bench.summarise(fake)[0]["met"] is False
+    out = io.StringIO()
+    bench.print_report(fake, file=out)
+    assert "coldstart, cold cache" in out.getvalue() and "coldstart, warm cache" in out.getvalue()
+
+
+def test_a_kernel_called_with_constants_compiles_once():
+    """A kernel called from compiled code with a constant argument, or a counter that starts
+    at 0 and goes round a loop, is compiled once for the plain type (numba alone compiles a
+    literal copy too: a third of the cold start); one that needs the literal still gets it."""
+    from kilo_env.backend import njit
+
+    @njit
+    def add(a, k):
+        return a, a[0] + k
+
+    @njit
+    def constant(a):
+        return add(a, 0)[1]
+
+    @njit
+    def counter(a):
+        c = 0
+        for _ in range(a.shape[0]):
+            a, c = add(a, c)
+        return c
+
+    @njit
+    def pick(t, k):
+        return t[k]
+
+    @njit
+    def mixed():
+        return pick((1, 2.5), 1)
+
+    a = np.ones(3, np.int64)
+    assert constant(a) == 1 and counter(a) == 3
+    assert [str(sig[1]) for sig in add.signatures] == ["int64"]
+    assert mixed() == 2.5  # a heterogeneous tuple index must stay a literal
+
+
 def test_a_cold_kernel_cache_gets_one_notice(tmp_path, monkeypatch):
     """The first numba use in a process with an empty kernel cache prints one line (the
     first run compiles for about a minute and would look hung); a warm cache prints none."""
