@@ -82,7 +82,7 @@ except ImportError:  # pragma: no cover
 
 
 _COMPILE_NOTICE = ("kilo_env: compiling the simulation's kernels (first run on this "
-                   "machine, about a minute on 2 cores; cached for later runs)")
+                   "machine, about 40 s of CPU; cached for later runs)")
 _noticed = False
 
 
