@@ -17,7 +17,7 @@ __all__ = ["TRUST_ENV", "TRUST_HELP", "add_trust_pickle_argument", "apply_trust_
 TRUST_ENV = "KILO_ENV_TRUST_PICKLE"
 """``1``: ``ppo:`` / ``rllib:`` policies (and ``train --resume``) may unpickle their files."""
 TRUST_HELP = ("also load trained models that have no data-only policy file (runs from before "
-              "kilo_env's policy.json / .npz, RLlib checkpoints, checkpoints to resume) from "
+              "kilo_env's policy.json / .npz, SB3 or RLlib; checkpoints to resume) from "
               "their pickles. UNPICKLING RUNS ANY CODE THE FILE'S AUTHOR PUT IN IT: use it only "
               "for files you made yourself or trust")
 

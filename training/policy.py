@@ -114,10 +114,16 @@ class SavedPolicy(abc.ABC):
             kwargs.setdefault("horizon_s", env.horizon_s)
         return cls(path, **kwargs)
 
+    def _view_settings(self) -> Any:
+        """What :meth:`_training_view` reads the transform from (``clock``,
+        ``clock_horizon_s``, ``levels``, ``observation_layout()``): the run's TrainConfig,
+        or None (no transform)."""
+        return self.train_config
+
     def _training_view(self, observations: np.ndarray) -> np.ndarray:
         """The observations as the policy saw them in training (clock and levels)."""
         obs = np.asarray(observations, dtype=np.float32)
-        cfg = self.train_config
+        cfg = self._view_settings()
         if cfg is not None:
             if cfg.clock != "mask" and self.horizon_s is None:
                 raise ValueError(f"clock mode {cfg.clock!r} needs horizon_s (the env's episode "

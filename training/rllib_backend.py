@@ -27,7 +27,10 @@ RLlib does with it:
 Run directory (as the SB3 path, with RLlib checkpoints in place of ``model.zip``)::
 
     DIR/config.json                   the TrainConfig
-    DIR/rllib/                        the final RLlib checkpoint (Algorithm.save_to_path)
+    DIR/rllib/                        the final RLlib checkpoint (Algorithm.save_to_path),
+                                      with its policy as data (policy.json / policy.npz,
+                                      kilo_env.training.rllib_policy_data), as every
+                                      checkpoint
     DIR/train.json                    backend, steps, wall time, stage bounds
     DIR/checkpoints/latest.json       the newest complete checkpoint (written last)
     DIR/checkpoints/rllib_<steps>/    numbered checkpoints (the last 3 kept)
@@ -153,16 +156,28 @@ def _iteration_steps(result: dict[str, Any]) -> int:
     raise RuntimeError("RLlib reported no sampled steps of the shared module")
 
 
-def _write_checkpoint(run_dir: Path, algo: Any, steps: int, stage: int, wall: float) -> Path:
+def _save(algo: Any, config: TrainConfig, target: Path) -> None:
+    """``algo``'s checkpoint with its data-only policy
+    (:func:`kilo_env.training.rllib_policy_data.write_rllib_policy_data`) as the folder
+    ``target``: both written into a temporary folder beside it, which then replaces it."""
+    from kilo_env.training.rllib_policy_data import write_rllib_policy_data
+
+    tmp = target.parent / f".{target.name}.tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    algo.save_to_path(str(tmp.resolve()))
+    write_rllib_policy_data(tmp, config, MODULE_ID)
+    shutil.rmtree(target, ignore_errors=True)
+    tmp.rename(target)
+
+
+def _write_checkpoint(run_dir: Path, algo: Any, config: TrainConfig, steps: int, stage: int,
+                      wall: float) -> Path:
     from kilo_env.training.checkpoint import CHECKPOINT_DIR, LATEST_FILE, write_json
 
     ckpt = run_dir / CHECKPOINT_DIR
     name = f"{CHECKPOINT_PREFIX}{steps:010d}"
     if not (ckpt / name).is_dir():  # the same steps: the same state, already saved whole
-        tmp = ckpt / f".{name}.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        algo.save_to_path(str(tmp.resolve()))
-        tmp.rename(ckpt / name)
+        _save(algo, config, ckpt / name)
     write_json(ckpt / LATEST_FILE, {"num_timesteps": int(steps), "stage": int(stage),
                                     "model": name, "vecnormalize": "",
                                     "wall_time_s": float(wall), "backend": "rllib"})
@@ -295,8 +310,15 @@ def _train_rllib(config: TrainConfig, run_dir: Path, resume: bool, progress: boo
 
     from kilo_env.training.checkpoint import CHECKPOINT_DIR, CONFIG_FILE, SUMMARY_FILE, write_json
     from kilo_env.training.common import WallClock
+    from kilo_env.trust import TRUST_ENV, trust_pickle_enabled
 
     state = _read_latest(run_dir) if resume else None
+    if state and not trust_pickle_enabled():
+        raise ValueError(
+            f"resuming loads {run_dir / CHECKPOINT_DIR / state['model']}, an RLlib checkpoint "
+            "whose learner and optimiser states exist only as pickles: unpickling runs any "
+            f"code their author put in them; for a run of your own pass --trust-pickle "
+            f"({TRUST_ENV}=1)")
     save_for_run(config, run_dir, resume, CONFIG_FILE)
     torch.set_num_threads(config.torch_threads)
     _init_ray(address)
@@ -335,21 +357,17 @@ def _train_rllib(config: TrainConfig, run_dir: Path, resume: bool, progress: boo
                                 kept=f"{latest.get('episode/kept_giant_fraction', np.nan):.2f}",
                                 refresh=False)
                         if steps >= next_ckpt:
-                            _write_checkpoint(run_dir, algo, steps, stage, clock.elapsed())
+                            _write_checkpoint(run_dir, algo, config, steps, stage, clock.elapsed())
                             next_ckpt = (steps // config.checkpoint_every + 1) * \
                                 config.checkpoint_every
                         if flag["stop"]:
                             raise KeyboardInterrupt
-                    _write_checkpoint(run_dir, algo, steps, stage, clock.elapsed())
+                    _write_checkpoint(run_dir, algo, config, steps, stage, clock.elapsed())
             except KeyboardInterrupt:
-                _write_checkpoint(run_dir, algo, steps, stage, clock.elapsed())
+                _write_checkpoint(run_dir, algo, config, steps, stage, clock.elapsed())
                 raise TrainingInterruptedRLlib(steps) from None
         final = run_dir / FINAL_DIR
-        tmp = run_dir / f".{FINAL_DIR}.tmp"
-        shutil.rmtree(tmp, ignore_errors=True)
-        algo.save_to_path(str(tmp.resolve()))
-        shutil.rmtree(final, ignore_errors=True)
-        tmp.rename(final)
+        _save(algo, config, final)
         write_json(run_dir / SUMMARY_FILE, {
             "backend": "rllib",
             "num_timesteps": int(steps),

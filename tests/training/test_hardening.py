@@ -511,5 +511,5 @@ def test_rllib_backend_runs_without_stable_baselines3(tmp_path):
     """, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "need stable-baselines3" in proc.stderr
-    assert (run / "rllib").is_dir()
+    assert (run / "rllib" / "policy.json").is_file()  # the data form needs no SB3 either
     assert json.loads((run / "train.json").read_text())["num_timesteps"] >= 128
