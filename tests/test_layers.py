@@ -53,6 +53,7 @@ LAYER_OF = {
     "kilo_env.tianshou_env": "env",
     "kilo_env.vec_env": "env",
     "kilo_env.torchrl_env": "env",
+    "kilo_env.benchmarl_tasks": "env",
     "kilo_env.wrappers": "env",
     "kilo_env.baselines": "controllers",
     "kilo_env.baselines.experiments": "experiments",
