@@ -6,12 +6,15 @@ STAMP  := $(VENV)/.installed
 
 .PHONY: run test lint clean
 
-$(STAMP): pyproject.toml
+CONSTRAINTS := constraints-cpu.txt
+
+$(STAMP): pyproject.toml $(CONSTRAINTS)
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
-	# torch first, pinned: the CPU build of 2.13.0 (a newer torch would be a multi-GB CUDA build)
-	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e ".[test,plots,training,scale]"
+	# torch first, the CPU build of 2.13.0 (constraints-cpu.txt; a newer or unpinned torch would
+	# be a multi-GB CUDA build). No local CPU wheel? PIP_EXTRA_INDEX_URL=https://download.pytorch.org/whl/cpu make
+	$(BIN)/pip install --quiet -c $(CONSTRAINTS) torch
+	$(BIN)/pip install --quiet -c $(CONSTRAINTS) -e ".[test,plots,training,scale]"
 	touch $(STAMP)
 
 ## run: the main job - one episode on the default scenario, a GIF, a picture and the metrics

@@ -212,7 +212,8 @@ def mpe2_peer() -> tuple[str, Any]:
         import mpe2
     except ImportError as exc:
         raise PeerMissing("the mpe2 peer is not installed: pip install 'kilo_env[bench]' "
-                          "(or pass --no-peers)") from exc
+                          "(or pass --no-peers; a CPU torch first: pip install torch "
+                          "--index-url https://download.pytorch.org/whl/cpu)") from exc
     import importlib
     import pkgutil
 
@@ -282,7 +283,8 @@ def _bench_vmas(num_envs: int, n_agents: int, reps: int, steps: int) -> dict[str
         import vmas
     except ImportError as exc:
         raise PeerMissing("the VMAS peer is not installed: pip install 'kilo_env[bench]' "
-                          "(or pass --no-peers)") from exc
+                          "(or pass --no-peers; a CPU torch first: pip install torch "
+                          "--index-url https://download.pytorch.org/whl/cpu)") from exc
     env = vmas.make_env("dispersion", num_envs=num_envs, device="cpu",
                         continuous_actions=True, n_agents=n_agents, seed=0)
     env.reset()
@@ -311,8 +313,9 @@ def bench_torchrl(reps: int, peers: bool, length: int = 1200) -> dict[str, Any]:
 
         from kilo_env.torchrl_env import GROUP, KiloTorchRLEnv
     except ImportError as exc:
-        raise PeerMissing("the torchrl row needs torchrl: pip install 'kilo_env[torchrl]'"
-                          ) from exc
+        raise PeerMissing("the torchrl row needs torchrl: pip install 'kilo_env[torchrl]' "
+                          "(a CPU torch first: pip install torch --index-url "
+                          "https://download.pytorch.org/whl/cpu)") from exc
     import warnings
 
     import kilo_env

@@ -57,10 +57,14 @@ OPTIONAL_EXTRAS = {
     "tensorboard": "training", "supersuit": "training", "rich": "training",
     "ray": "scale", "matplotlib": "plots", "imageio": "plots", "imageio_ffmpeg": "plots",
     "pygame": "human", "mpe2": "bench", "vmas": "bench", "torchrl": "torchrl",
-    "tensordict": "torchrl",
+    "tensordict": "torchrl", "tianshou": "tianshou", "benchmarl": "benchmarl",
 }
 """Top-level modules of the optional extras (pyproject ``[project.optional-dependencies]``):
 a command that needs a missing one says which extra to install."""
+
+TORCH_EXTRAS = frozenset({"training", "scale", "bench", "torchrl", "tianshou", "benchmarl"})
+"""The extras that pull torch: their install hint says where the CPU build is."""
+CPU_TORCH_HINT = "a CPU torch first: pip install torch --index-url https://download.pytorch.org/whl/cpu"
 
 
 def robots_arg(text: str) -> int:
@@ -364,8 +368,9 @@ def _run(command_of: Callable[[], str], fn: Callable[[], int | None]) -> int:
         if missing is None:
             raise
         module, extra = missing
+        cpu = f" ({CPU_TORCH_HINT})" if extra in TORCH_EXTRAS else ""
         _say(command_of(), f"error: this needs {module}, which is not installed: "
-             f"pip install -e '.[{extra}]'", err)
+             f"pip install -e '.[{extra}]'{cpu}", err)
         return EXIT_FAILED
     except OSError as err:
         _say(command_of(), f"error: {_os_error_text(err)}", err)

@@ -53,7 +53,9 @@ try:
     from tianshou.env import BaseVectorEnv
 except ImportError as err:  # an optional dependency
     raise ImportError("kilo_env.tianshou_env.KiloTianshouEnv needs Tianshou, an optional "
-                      "extra: pip install 'kilo_env[tianshou]'") from err
+                      "extra: pip install 'kilo_env[tianshou]' (a CPU torch first: pip "
+                      "install torch --index-url https://download.pytorch.org/whl/cpu)"
+                      ) from err
 
 from kilo_env.checks import is_int
 from kilo_env.env import parallel_env

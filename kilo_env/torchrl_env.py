@@ -69,7 +69,8 @@ try:
 except ImportError as err:  # an optional extra
     raise ImportError(
         "kilo_env.torchrl_env.KiloTorchRLEnv needs torchrl, an optional extra: "
-        "pip install 'kilo_env[torchrl]'"
+        "pip install 'kilo_env[torchrl]' (a CPU torch first: pip install torch --index-url "
+        "https://download.pytorch.org/whl/cpu)"
     ) from err
 
 from kilo_env.checks import is_int

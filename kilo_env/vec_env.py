@@ -54,7 +54,8 @@ try:
 except ImportError as err:  # an optional extra
     raise ImportError(
         "kilo_env.vec_env.KiloVecEnv needs stable-baselines3, an optional extra: "
-        "pip install 'kilo_env[training]'"
+        "pip install 'kilo_env[training]' (a CPU torch first: pip install torch --index-url "
+        "https://download.pytorch.org/whl/cpu)"
     ) from err
 
 from kilo_env.env_config import EnvConfig, resolve_env_config

@@ -22,6 +22,9 @@ from kilo_env.checks import int_at_least, positive_int, seed_arg
 from kilo_env.config import FIELD_CHOICES
 from kilo_env.trust import add_trust_pickle_argument, apply_trust_pickle
 
+CPU_TORCH_INDEX = "https://download.pytorch.org/whl/cpu"
+"""PyTorch's index of CPU-only wheels (a torch from PyPI is a multi-GB CUDA build)."""
+
 
 # ---------------------------------------------------------------------------------- train
 def add_train_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
@@ -185,7 +188,8 @@ def add_rllib_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
     group = parser.add_argument_group("backend", "which library trains (docs/SCALING.md)")
     group.add_argument("--backend", choices=("sb3", "rllib"), default="sb3",
                        help="sb3: stable-baselines3 in this process (default); rllib: Ray "
-                       "RLlib's PPO (pip install -e '.[scale]')")
+                       "RLlib's PPO (pip install -e '.[scale]'; a CPU torch: pip install torch "
+                       "--index-url https://download.pytorch.org/whl/cpu)")
     group.add_argument("--env-runners", type=int, default=0,
                        help="rllib: remote env runners sampling in parallel (default 0: "
                        "sample in this process)")
@@ -205,13 +209,15 @@ def run_rllib_train(args: argparse.Namespace) -> int:
         import ray.rllib  # noqa: F401
     except ImportError as err:
         print(f"kilo-env train: error: --backend rllib needs Ray RLlib: pip install "
-              f"'kilo_env[scale]' ({err.name} is not installed)", file=sys.stderr)
+              f"'kilo_env[scale]' ({err.name} is not installed; a CPU torch first: pip install "
+              f"torch --index-url {CPU_TORCH_INDEX})", file=sys.stderr)
         return 2
     try:
         import torch  # noqa: F401
     except ImportError as err:
         print(f"kilo-env train: error: --backend rllib needs torch (RLlib's PPO runs on it): "
-              f"pip install torch ({err.name} is not installed)", file=sys.stderr)
+              f"pip install torch --index-url {CPU_TORCH_INDEX} ({err.name} is not installed)",
+              file=sys.stderr)
         return 2
     try:
         env_runners = int_at_least("--env-runners", getattr(args, "env_runners", 0) or 0, 0)

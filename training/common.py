@@ -11,7 +11,8 @@ import numpy as np
 
 from kilo_env.observation import ObservationLayout
 
-TRAINING_EXTRA = "pip install 'kilo_env[training]'"
+TRAINING_EXTRA = ("pip install 'kilo_env[training]' (a CPU torch first: pip install torch "
+                  "--index-url https://download.pytorch.org/whl/cpu)")
 """How to install what ``kilo-env train`` (SB3 backend) and ``ppo:PATH`` policies need."""
 TRAINING_MODULES = ("torch", "stable_baselines3", "tensorboard", "supersuit")
 """Top-level modules of the training extra."""

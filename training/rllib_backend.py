@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from kilo_env.training.common import TRAINING_EXTRA
 from kilo_env.training.config import TrainConfig, save_for_run
 
 ENV_NAME = "kilo_env_rllib"
@@ -264,7 +265,7 @@ def _logger_or_none(run_dir: Path, tensorboard: bool) -> Any:
         if missing_module(err) is None:
             raise
         notice(f"no TensorBoard / progress.csv logs: they need stable-baselines3 "
-               f"({err.name} is not installed; pip install 'kilo_env[training]')")
+               f"({err.name} is not installed; {TRAINING_EXTRA})")
         return _NullLogger()
     if not tensorboard:
         return configure(None, [])

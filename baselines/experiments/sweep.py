@@ -446,7 +446,9 @@ def _run_ray(fn, tasks, todo, workers, address, finish) -> None:
     try:
         import ray
     except ImportError:
-        raise ValueError("backend='ray' needs Ray: pip install -e '.[scale]'") from None
+        raise ValueError("backend='ray' needs Ray: pip install -e '.[scale]' (a CPU torch "
+                         "first: pip install torch --index-url "
+                         "https://download.pytorch.org/whl/cpu)") from None
     if not ray.is_initialized():
         options: dict[str, Any] = {"log_to_driver": False, "include_dashboard": False}
         if address is None:
@@ -729,7 +731,8 @@ def add_sweep_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentPar
                        "ray); 1 runs in this process")
     group.add_argument("--backend", choices=BACKENDS, default="process",
                        help="process: local processes (default); ray: a Ray cluster "
-                       "(pip install -e '.[scale]')")
+                       "(pip install -e '.[scale]'; a CPU torch: pip install torch --index-url "
+                       "https://download.pytorch.org/whl/cpu)")
     group.add_argument("--address", default=None, metavar="ADDR",
                        help="Ray cluster address for --backend ray, e.g. auto or "
                        "HEAD_IP:6379 (default: start a local Ray)")
