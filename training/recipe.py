@@ -22,9 +22,10 @@ Design (docs/TRAINING.md has the protocol tables behind every choice):
   model is the one with the lowest mean spatial E_A on the ``train`` suite (2 episodes per
   field, seeds of their own), never chosen on ``test``;
 - **network**: MLP 64 x 64 (actor and critic): the actor fits the Kilobot (``kilo-env export
-  --policy ppo:DIR``: ~17.8 kB of the 22.9 kB of flash left beside kilolib);
+  --policy ppo:DIR``: 18,642 B of the 22,864 B of flash left beside kilolib);
 - **acting**: ``deploy_sampling="motion"``: the motion is sampled (the teacher's random walk
-  is random), the update rule and signal are the most likely ones.
+  is random), the update rule and signal are the most likely ones; the exported firmware
+  draws the motion the same way (docs/FIRMWARE.md).
 """
 
 from __future__ import annotations
