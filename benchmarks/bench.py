@@ -26,6 +26,9 @@ torchrl      the native TorchRL env ``KiloTorchRLEnv``, 64 swarms x 40 robots, w
              ``KiloVecEnv`` (the same episodes) and TorchRL's ``PettingZooWrapper`` route (the
              ParallelEnv, 1 swarm of 40 robots: it is one env per swarm), the three interleaved
              rep by rep (targets: >= 0.5 x KiloVecEnv, >= 100 x the wrapper)
+moving       step time with ``field="moving"`` against ``field="radial"`` in the same run,
+             interleaved rep by rep: the ParallelEnv 1 x 10 and 1 x 40 and KiloVecEnv 16 x 40,
+             no resets (every step at a new time) (target: <= 2 x radial)
 ============ ===========================================================================
 
 The machine may be shared: the peers are measured in the same run (the ratios are what the
@@ -64,11 +67,14 @@ TARGETS = {
     "metrics_1m_memory_bytes": 4 * 1024**3,
     "torchrl_vs_vecenv": 0.5,
     "torchrl_vs_pz_wrapper": 100.0,
+    "moving_vs_radial": 2.0,
 }
 SCALING_N = (100, 200, 500, 1000, 2000, 5000, 10_000)
 METRICS_N = (10_000,)
 METRICS_BIG_N = 1_000_000
-ROWS = ("env", "vecenv", "big", "scaling", "training", "metrics", "torchrl")
+MOVING_CASES = ((1, 10, 200), (1, 40, 200), (16, 40, 50))
+"""``(swarms, robots, steps per rep)`` of the moving row (1 swarm: the ParallelEnv)."""
+ROWS = ("env", "vecenv", "big", "scaling", "training", "metrics", "torchrl", "moving")
 
 
 # =========================================================================== helpers
@@ -364,6 +370,59 @@ def bench_torchrl(reps: int, peers: bool, length: int = 1200) -> dict[str, Any]:
         res = measure_interleaved(runs, reps)
     out.update(native=res["native"], vecenv=res["vecenv"], pz_wrapper=res.get("pz_wrapper"),
                torch_threads=torch.get_num_threads(), load_after=_load())
+    return out
+
+
+def _field_steps(field: str, b: int, n: int, steps: int) -> Callable[[], None]:
+    """``steps`` steps of random actions (drawn beforehand) of the ParallelEnv (``b == 1``) or
+    KiloVecEnv (``b`` swarms) of ``n`` robots on ``field``, never reset; warmed up."""
+    import kilo_env
+    from kilo_env.vec_env import KiloVecEnv
+
+    pool = 256
+    acts = _random_actions(np.random.default_rng(3), (pool, b * n))
+    it = iter(range(10**12))
+    if b == 1:
+        env = kilo_env.parallel_env(n_robots=n, field=field, max_cycles=10**9)
+        env.reset(seed=0)
+        agents = list(env.agents)
+
+        def one() -> None:
+            env.step(dict(zip(agents, acts[next(it) % pool], strict=True)))
+    else:
+        venv = KiloVecEnv(n_swarms=b, n_robots=n, field=field, max_cycles=10**9)
+        venv.seed(0)
+        venv.reset()
+
+        def one() -> None:
+            venv.step(acts[next(it) % pool])
+
+    for _ in range(20):  # compile the kernels
+        one()
+
+    def run() -> None:
+        for _ in range(steps):
+            one()
+
+    return run
+
+
+def bench_moving(reps: int, scale: float = 1.0) -> dict[str, Any]:
+    """Per-step time on the ``moving`` field against ``radial``, interleaved rep by rep, for
+    every case of :data:`MOVING_CASES`; ``ratio`` = the moving median over the radial one."""
+    out: dict[str, Any] = {"load_before": _load(), "cases": []}
+    for b, n, steps in MOVING_CASES:
+        steps = max(10, int(steps * scale))
+        runs = {f: (_field_steps(f, b, n, steps), b * n * steps) for f in ("radial", "moving")}
+        res = measure_interleaved(runs, reps)
+        radial, moving = (res[f]["call_s"] / steps for f in ("radial", "moving"))
+        cpu = {f: b * n / res[f]["rate_cpu"] for f in res}  # CPU seconds a step
+        out["cases"].append({"swarms": b, "robots": n, "steps": steps, "reps": reps,
+                             "radial_step_s": radial, "moving_step_s": moving,
+                             "ratio": moving / radial, "cpu_ratio": cpu["moving"] / cpu["radial"],
+                             "radial_cpu_step_s": cpu["radial"], "moving_cpu_step_s": cpu["moving"],
+                             "spread": {f: res[f]["spread"] for f in res}})
+    out["load_after"] = _load()
     return out
 
 
@@ -675,6 +734,12 @@ def summarise(res: dict[str, Any]) -> list[dict[str, Any]]:
                      "target": f">= {t['torchrl_vs_pz_wrapper']:.0f} x wrapper",
                      "ratio": None if peer is None else native / peer
                      / t["torchrl_vs_pz_wrapper"]})
+    for case in (res.get("moving") or {}).get("cases", []):
+        what = "ParallelEnv" if case["swarms"] == 1 else "KiloVecEnv"
+        rows.append({"row": f"moving vs radial field, {what} {case['swarms']}x{case['robots']},"
+                            " step time (x)", "measured": case["ratio"], "reference": None,
+                     "target": f"<= {t['moving_vs_radial']:.0f} x radial",
+                     "ratio": t["moving_vs_radial"] / case["ratio"]})
     if res.get("training"):
         r = res["training"]
         rows.append({"row": "training: env share of PPO wall time [%]",
@@ -747,6 +812,12 @@ def print_report(res: dict[str, Any], file=sys.stdout) -> None:
         if pz:
             line += f", native / wrapper {native['rate'] / pz['rate']:.0f}"
         print(line, file=file)
+    for case in (res.get("moving") or {}).get("cases", []):
+        print(f"  moving {case['swarms']}x{case['robots']} ({case['steps']} steps x "
+              f"{case['reps']} reps, interleaved): radial {1e3 * case['radial_step_s']:.3f} ms, "
+              f"moving {1e3 * case['moving_step_s']:.3f} ms a step, moving / radial "
+              f"{case['ratio']:.2f} (CPU time: {1e3 * case['radial_cpu_step_s']:.3f} and "
+              f"{1e3 * case['moving_cpu_step_s']:.3f} ms, {case['cpu_ratio']:.2f})", file=file)
     if res.get("training"):
         r = res["training"]
         print(f"  training: {r['agent_steps']:,} agent-steps in {r['wall_s']:.1f} s "
@@ -849,6 +920,8 @@ def run(args: argparse.Namespace) -> int:
         except PeerMissing as exc:
             print(f"kilo-env bench: error: {exc}", file=sys.stderr)
             return 2
+    if "moving" in args.rows:
+        res["moving"] = bench_moving(reps, scale)
     res["machine"]["load_end"] = _load()
     print_report(res)
     if args.json:

@@ -354,6 +354,17 @@ def test_bench_arguments_and_summary_without_timing():
     assert rows["1 swarm x 10"]["ratio"] == pytest.approx(2.0)
 
 
+def test_bench_moving_row_summary_without_timing():
+    from kilo_env.benchmarks import bench
+
+    assert "moving" in bench.ROWS
+    cases = [{"swarms": 1, "robots": 10, "ratio": 1.6}, {"swarms": 16, "robots": 40, "ratio": 2.5}]
+    rows = bench.summarise({"moving": {"cases": cases}})
+    assert [r["met"] for r in rows] == [True, False]
+    assert rows[0]["ratio"] == pytest.approx(2.0 / 1.6)
+    assert "ParallelEnv 1x10" in rows[0]["row"] and "KiloVecEnv 16x40" in rows[1]["row"]
+
+
 def test_a_cold_kernel_cache_gets_one_notice(tmp_path, monkeypatch):
     """The first numba use in a process with an empty kernel cache prints one line (the
     first run compiles for about a minute and would look hung); a warm cache prints none."""

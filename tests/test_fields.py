@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy.interpolate import RegularGridInterpolator
 
+from kilo_env.backend import HAVE_NUMBA, use_backend
 from kilo_env.fields import (
     FIELD_NAMES,
     LIGHT_MAX,
@@ -263,6 +264,78 @@ def test_changing_brightness():
     assert f.z_gt(25.0) == pytest.approx(1.5 * base.z_gt(), rel=1e-6)  # sin = 1
     assert f.z_gt(75.0) == pytest.approx(0.5 * base.z_gt(), rel=1e-6)  # sin = -1
     assert f.z_gt(50.0) == pytest.approx(base.z_gt(), rel=1e-6)
+
+
+def _random_moving_fields(rng: np.random.Generator) -> list[MovingSourceField]:
+    """The preset and moving cones with random parameters (drifting, turning, pulsing)."""
+    out = [make_field("moving"), MovingSourceField(velocity_mps=(0.0, 0.0), amplitude=1.0)]
+    for _ in range(10):
+        base = RadialField(center_m=tuple(rng.uniform(-0.3, 0.3, 2)),
+                           radius_m=float(rng.choice([1e-3, 0.2, 0.636, 3.0])),
+                           peak=float(rng.uniform(1.0, LIGHT_MAX)))
+        out.append(MovingSourceField(
+            base=base, velocity_mps=tuple(rng.uniform(-0.01, 0.01, 2)),
+            amplitude=float(rng.choice([0.0, 0.3, 1.0])), period_s=float(rng.uniform(5, 900)),
+            travel_m=None if rng.random() < 0.3 else float(rng.uniform(0.01, 0.5))))
+    return out
+
+
+def _random_times(rng: np.random.Generator, b: int) -> np.ndarray:
+    return np.concatenate([[0.0, 1.0], rng.uniform(0, 50, b // 2),
+                           rng.uniform(0, 1e5, b - b // 2 - 2)])
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="the compiled path needs numba")
+def test_compiled_moving_field_equals_the_numpy_reference_bit_for_bit():
+    rng = np.random.default_rng(19)
+    for f in _random_moving_fields(rng):
+        assert f._kernel_params("numba") is not None  # the compiled path is the one tested
+        assert f._kernel_params("numpy") is None
+        t = _random_times(rng, 8)
+        pos = rng.uniform(-1.5, 1.5, size=(8, 33, 2))
+        pos[0, 0] = f.base.center_m  # the cone's tip
+        pos[1, :4] = rng.uniform(-1e3, 1e3, size=(4, 2))  # far away
+        ref = np.stack([f.values(p, float(tt)) for p, tt in zip(pos, t, strict=True)])
+        got = f.values_batch(pos, t, backend="numba")
+        assert got.shape == ref.shape and got.tobytes() == ref.tobytes()
+        assert got.reshape(8, 3, 11).tobytes() == \
+            f.values_batch(pos.reshape(8, 3, 11, 2), t, backend="numba").tobytes()
+        for tt in t.tolist():
+            with use_backend("numba"):
+                fast = f._quadrature_stats(tt)
+            assert fast == Field._quadrature_stats(f, tt)  # the numpy reference, exactly
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="the compiled path needs numba")
+def test_the_pairwise_sum_kernel_is_numpys_sum():
+    from kilo_env.fields.base import _pairwise_sum
+
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 7, 8, 9, 127, 128, 129, 136, 1000, 8193, 20736, 100_003):
+        a = rng.standard_normal(n) * rng.uniform(0.0, 1e3, n)
+        assert _pairwise_sum(a) == np.sum(a)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "numba"])
+def test_a_shared_moving_field_at_staggered_times_equals_each_swarm_alone(backend):
+    from kilo_env.fields import FieldBatch
+
+    if backend == "numba" and not HAVE_NUMBA:
+        pytest.skip("needs numba")
+    rng = np.random.default_rng(5)
+    f = MovingSourceField(velocity_mps=(0.004, -0.001), amplitude=0.4, period_s=70.0,
+                          travel_m=0.3)
+    batch = FieldBatch.shared(f, 6, backend=backend)
+    pos = rng.uniform(-0.6, 0.6, size=(6, 10, 2))
+    t = np.array([3.0, 3.0, 250.0, 0.0, 3.0, 99.5])
+    ref = np.stack([f.values(p, float(tt)) for p, tt in zip(pos, t, strict=True)])
+    assert batch.values(pos, t).tobytes() == ref.tobytes()
+    with use_backend("numpy"):
+        z_ref = [Field._quadrature_stats(f, float(tt)) for tt in t]
+    with use_backend(backend):
+        assert batch.z_gt(t).tolist() == [z for z, _ in z_ref]
+        assert batch.variance(t).tolist() == [max(v, 1.0) for _, v in z_ref]
+        assert batch.z_gt(t[:1]).tolist() == [z_ref[0][0]] * 6  # one time for all swarms
 
 
 # --------------------------------------------------------------------------- construction

@@ -30,6 +30,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from kilo_env.backend import njit, resolve
 from kilo_env.checks import is_finite_number, is_number, number_between
 
 LIGHT_MAX = 1023.0
@@ -75,6 +76,10 @@ def _quadrature_grid(half_width_m: float, panels: int, order: int) -> tuple[np.n
     return pts, ww
 
 
+_RECENT_TIMES = 64
+"""ROI statistics a time-varying field keeps, for its most recently asked times."""
+
+
 class Field(ABC):
     """Base class: a light field over the plane.
 
@@ -95,6 +100,12 @@ class Field(ABC):
     def __call__(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
         return self.values(np.asarray(points, dtype=np.float64), t_s)
 
+    def values_batch(self, points: np.ndarray, t_s: np.ndarray, backend: str | None = None
+                     ) -> np.ndarray:
+        """Light at ``points`` ``(B, ..., 2)`` [m], row ``b`` at time ``t_s[b]`` [s], shape
+        ``(B, ...)``: ``self(points[b], t_s[b])`` stacked (a subclass may compile it)."""
+        return np.stack([self(p, float(tt)) for p, tt in zip(points, t_s, strict=True)])
+
     @property
     def label(self) -> str:
         """How error messages name this field: ``field 'radial' (RadialField)``."""
@@ -111,12 +122,18 @@ class Field(ABC):
         return mean, var
 
     def _stats(self, t_s: float) -> tuple[float, float]:
-        if self.time_varying:
-            last = getattr(self, "_last_stats", None)
-            if last is None or last[0] != t_s:
-                last = (t_s, self._quadrature_stats(t_s))
-                object.__setattr__(self, "_last_stats", last)
-            return last[1]
+        if self.time_varying:  # the last few times asked (swarms of a batch at their times)
+            recent = getattr(self, "_recent_stats", None)
+            if recent is None:
+                recent = {}
+                object.__setattr__(self, "_recent_stats", recent)
+            stats = recent.get(t_s)
+            if stats is None:
+                stats = self._quadrature_stats(t_s)
+                if len(recent) >= _RECENT_TIMES:
+                    del recent[next(iter(recent))]  # the oldest
+                recent[t_s] = stats
+            return stats
         cached = getattr(self, "_cached_stats", None)
         if cached is None:
             cached = self._closed_form_stats() or self._quadrature_stats(0.0)
@@ -490,9 +507,189 @@ class MovingSourceField(Field):
         return vel * (s * turn_s)
 
     def values(self, points: np.ndarray, t_s: float = 0.0) -> np.ndarray:
+        """The numpy reference; :meth:`values_batch` and the ROI statistics use a compiled
+        kernel instead for a cone base on the numba backend (equal bit for bit)."""
         shift = self.shift_m(t_s)
         gain = 1.0 + self.amplitude * math.sin(2.0 * math.pi * t_s / self.period_s)
         return np.clip(gain * self.base.values(points - shift, t_s), 0.0, LIGHT_MAX)
+
+    def _kernel_params(self, backend: str | None) -> np.ndarray | None:
+        """The packed parameters of :func:`_moving_cone_values`, or None when the kernel does
+        not apply (the numpy backend, a subclass, a base other than a RadialField)."""
+        if (resolve(backend) != "numba" or type(self) is not MovingSourceField
+                or type(self.base) is not RadialField):
+            return None
+        params = getattr(self, "_packed_params", None)
+        if params is None:
+            b = self.base
+            travel = -1.0 if self.travel_m is None else self.travel_m
+            params = np.array([*self.velocity_mps, math.hypot(*self.velocity_mps), travel,
+                               self.amplitude, self.period_s, *b.center_m, b.radius_m, b.peak])
+            object.__setattr__(self, "_packed_params", params)
+        return params
+
+    def values_batch(self, points: np.ndarray, t_s: np.ndarray, backend: str | None = None
+                     ) -> np.ndarray:
+        params = self._kernel_params(backend)
+        if params is None:
+            return super().values_batch(points, t_s)
+        pts = np.ascontiguousarray(points, dtype=np.float64)
+        t = np.ascontiguousarray(t_s, dtype=np.float64)
+        if pts.ndim < 2 or pts.shape[-1] != 2 or t.shape != pts.shape[:1]:
+            return super().values_batch(points, t_s)
+        flat = pts.reshape(pts.shape[0], -1, 2)
+        out = np.empty(flat.shape[:2])
+        _moving_cone_values(flat, t, params, LIGHT_MAX, out)
+        return out.reshape(pts.shape[:-1])
+
+    def _quadrature_stats(self, t_s: float) -> tuple[float, float]:
+        params = self._kernel_params(None)
+        if params is None:
+            return super()._quadrature_stats(t_s)
+        pts, w = _quadrature_grid(self.roi_half_width_m, self.quad_panels, QUAD_ORDER)
+        nodes = np.ascontiguousarray(pts[:self.quad_panels * QUAD_ORDER, 1])  # the grid's axis
+        mean, var = _moving_cone_stats(nodes, w, float(t_s), params, LIGHT_MAX)
+        if not (math.isfinite(mean) and math.isfinite(var)):  # the reference names the problem
+            return super()._quadrature_stats(t_s)
+        return mean, var
+
+
+# --------------------------------------------------------------------------- moving kernels
+# The moving cone (the ``moving`` preset) compiled: they repeat MovingSourceField.shift_m,
+# .values and RadialField.values operation for operation (np.maximum, np.clip as ternaries,
+# zero signs included) and numpy's pairwise summation, so they equal the numpy path bit for bit
+# (tests/test_fields.py).
+@njit(cache=True)
+def _pairwise_block(a, lo, n):
+    """``np.sum(a[lo:lo + n])`` for ``n <= 128``, as numpy sums it (8 lanes)."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _pairwise_sum(a):
+    """``np.sum(a)`` of a 1-D float64 array bit for bit: numpy's pairwise summation (halves
+    cut at multiples of 8 down to blocks of <= 128), walked with a stack (numba's cache
+    cannot reload a recursive function)."""
+    node_lo = np.empty(192, np.int64)
+    node_n = np.empty(192, np.int64)
+    node_open = np.empty(192, np.bool_)
+    sums = np.empty(192)
+    top, nsum = 0, 0
+    node_lo[0], node_n[0], node_open[0] = 0, a.shape[0], True
+    while top >= 0:
+        lo, n, fresh = node_lo[top], node_n[top], node_open[top]
+        if n <= 128:
+            sums[nsum] = _pairwise_block(a, lo, n)
+            nsum += 1
+            top -= 1
+        elif fresh:  # visit the left half, then the right half, then come back to add them
+            n2 = n // 2
+            n2 -= n2 % 8
+            node_open[top] = False
+            node_lo[top + 1], node_n[top + 1], node_open[top + 1] = lo + n2, n - n2, True
+            node_lo[top + 2], node_n[top + 2], node_open[top + 2] = lo, n2, True
+            top += 2
+        else:
+            sums[nsum - 2] = sums[nsum - 2] + sums[nsum - 1]
+            nsum -= 1
+            top -= 1
+    return 0.0 + sums[0]
+
+
+@njit(cache=True)
+def _moving_shift_gain(t, params):
+    """``(shift x, shift y, gain)`` of the packed moving source at time ``t``."""
+    vx, vy, speed, travel = params[0], params[1], params[2], params[3]
+    if travel < 0.0 or speed == 0.0:
+        sx, sy = vx * t, vy * t
+    else:
+        turn = travel / speed
+        if t <= turn:
+            sx, sy = vx * t, vy * t
+        else:
+            u = (t / turn) % 4.0
+            s = u if u <= 1.0 else (2.0 - u if u <= 3.0 else u - 4.0)
+            st = s * turn
+            sx, sy = vx * st, vy * st
+    gain = 1.0 + params[4] * math.sin(2.0 * math.pi * t / params[5])
+    return sx, sy, gain
+
+
+@njit(cache=True)
+def _moving_cone_at(x, y, sx, sy, gain, params, hi):
+    """The moving cone's light at ``(x, y)`` with shift ``(sx, sy)`` and ``gain``."""
+    r = math.hypot((x - sx) - params[6], (y - sy) - params[7])
+    a = 1.0 - r / params[8]
+    v = gain * (params[9] * (0.0 if 0.0 >= a else a))
+    v = v if v > 0.0 else 0.0
+    return v if v < hi else hi
+
+
+@njit(cache=True)
+def _moving_cone_values(pos, t, params, hi, out):
+    """``out[b, j]``: the moving cone at ``pos[b, j]`` at time ``t[b]``."""
+    for b in range(pos.shape[0]):
+        sx, sy, gain = _moving_shift_gain(t[b], params)
+        for j in range(pos.shape[1]):
+            out[b, j] = _moving_cone_at(pos[b, j, 0], pos[b, j, 1], sx, sy, gain, params, hi)
+
+
+@njit(cache=True)
+def _moving_cone_stats(nodes, w, t, params, hi):
+    """``(mean, variance)`` of the moving cone at time ``t`` under the tensor quadrature of
+    :func:`_quadrature_grid` (point ``i P + j`` at ``(nodes[i], nodes[j])``, weights ``w``), as
+    ``Field._quadrature_stats`` sums them. Points surely outside the cone (``dx^2 + dy^2`` a
+    margin of 1e-9 above ``radius^2``, where ``hypot >= radius``) are 0 without a ``hypot``."""
+    p = nodes.shape[0]
+    sx, sy, gain = _moving_shift_gain(t, params)
+    dx = np.empty(p)
+    dy = np.empty(p)
+    for i in range(p):
+        dx[i] = (nodes[i] - sx) - params[6]
+        dy[i] = (nodes[i] - sy) - params[7]
+    radius = params[8]
+    outside = radius * radius * (1.0 + 1e-9) if 1e-100 < radius < 1e100 else np.inf
+    v = np.empty(p * p)
+    wv = np.empty(p * p)
+    for i in range(p):
+        for j in range(p):
+            k = i * p + j
+            if dx[i] * dx[i] + dy[j] * dy[j] >= outside:
+                v[k] = 0.0
+            else:
+                r = math.hypot(dx[i], dy[j])
+                a = 1.0 - r / radius
+                z = gain * (params[9] * (0.0 if 0.0 >= a else a))
+                z = z if z > 0.0 else 0.0
+                v[k] = z if z < hi else hi
+            wv[k] = w[k] * v[k]
+    mean = _pairwise_sum(wv)
+    for k in range(p * p):
+        d = v[k] - mean
+        wv[k] = w[k] * (d * d)
+    return mean, _pairwise_sum(wv)
 
 
 FIELD_NAMES = ("radial", "ramp", "gaussian", "bimodal", "moving")

@@ -735,7 +735,7 @@ class FieldBatch:
             f = self._fields[0]
             if not f.time_varying:
                 return np.asarray(f(pos), dtype=np.float64)
-            return np.stack([f(p, float(tt)) for p, tt in zip(pos, t, strict=True)])
+            return f.values_batch(pos, t, self.backend)
         model = self._is_model[rows]
         if model.all():
             return _evaluate(self._packed, np.ascontiguousarray(pos), np.ascontiguousarray(t),
@@ -749,13 +749,13 @@ class FieldBatch:
         if not model.all():
             groups: dict[int, list[int]] = {}
             for i in np.flatnonzero(~model).tolist():
-                f = self._fields[rows[i]]
-                if f.time_varying:
-                    out[i] = f(pos[i], float(t[i]))
-                else:
-                    groups.setdefault(id(f), []).append(i)
+                groups.setdefault(id(self._fields[rows[i]]), []).append(i)
             for members in groups.values():
-                out[members] = self._fields[rows[members[0]]](pos[members])
+                f = self._fields[rows[members[0]]]
+                if f.time_varying:
+                    out[members] = f.values_batch(pos[members], t[members], self.backend)
+                else:
+                    out[members] = f(pos[members])
         return out
 
     def __call__(self, pos: np.ndarray, t_s: Any = 0.0, swarms: Any = None) -> np.ndarray:
@@ -771,6 +771,12 @@ class FieldBatch:
         if tv.any():
             t = np.broadcast_to(np.asarray(0.0 if t_s is None else t_s, dtype=np.float64),
                                 (len(rows),))
+            if self._shared:  # one field: once per distinct time
+                stat = self._fields[0].z_gt if which == 0 else self._fields[0].variance
+                if len(t) == 1 or bool((t == t[0]).all()):
+                    return np.full(len(t), stat(float(t[0])))
+                times, inverse = np.unique(t, return_inverse=True)
+                return np.array([stat(float(u)) for u in times.tolist()])[inverse.ravel()]
             for i in np.flatnonzero(tv).tolist():
                 f = self._fields[rows[i]]
                 out[i] = f.z_gt(float(t[i])) if which == 0 else f.variance(float(t[i]))
