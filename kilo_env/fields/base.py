@@ -546,9 +546,12 @@ class MovingSourceField(Field):
         params = self._kernel_params(None)
         if params is None:
             return super()._quadrature_stats(t_s)
-        pts, w = _quadrature_grid(self.roi_half_width_m, self.quad_panels, QUAD_ORDER)
-        nodes = np.ascontiguousarray(pts[:self.quad_panels * QUAD_ORDER, 1])  # the grid's axis
-        mean, var = _moving_cone_stats(nodes, w, float(t_s), params, LIGHT_MAX)
+        grid = getattr(self, "_quad_axis", None)
+        if grid is None:
+            pts, w = _quadrature_grid(self.roi_half_width_m, self.quad_panels, QUAD_ORDER)
+            grid = (np.ascontiguousarray(pts[:self.quad_panels * QUAD_ORDER, 1]), w)  # its axis
+            object.__setattr__(self, "_quad_axis", grid)
+        mean, var = _moving_cone_stats(grid[0], grid[1], float(t_s), params, LIGHT_MAX)
         if not (math.isfinite(mean) and math.isfinite(var)):  # the reference names the problem
             return super()._quadrature_stats(t_s)
         return mean, var
@@ -661,7 +664,8 @@ def _moving_cone_stats(nodes, w, t, params, hi):
     """``(mean, variance)`` of the moving cone at time ``t`` under the tensor quadrature of
     :func:`_quadrature_grid` (point ``i P + j`` at ``(nodes[i], nodes[j])``, weights ``w``), as
     ``Field._quadrature_stats`` sums them. Points surely outside the cone (``dx^2 + dy^2`` a
-    margin of 1e-9 above ``radius^2``, where ``hypot >= radius``) are 0 without a ``hypot``."""
+    margin of 1e-9 above ``radius^2``, where ``hypot >= radius``) are 0 without a ``hypot``
+    (``r = inf``)."""
     p = nodes.shape[0]
     sx, sy, gain = _moving_shift_gain(t, params)
     dx = np.empty(p)
@@ -671,20 +675,20 @@ def _moving_cone_stats(nodes, w, t, params, hi):
         dy[i] = (nodes[i] - sy) - params[7]
     radius = params[8]
     outside = radius * radius * (1.0 + 1e-9) if 1e-100 < radius < 1e100 else np.inf
+    r = np.empty(p * p)
+    for i in range(p):  # the hypot calls alone, so the loop below vectorises
+        for j in range(p):
+            d2 = dx[i] * dx[i] + dy[j] * dy[j]
+            r[i * p + j] = np.inf if d2 >= outside else math.hypot(dx[i], dy[j])
     v = np.empty(p * p)
     wv = np.empty(p * p)
-    for i in range(p):
-        for j in range(p):
-            k = i * p + j
-            if dx[i] * dx[i] + dy[j] * dy[j] >= outside:
-                v[k] = 0.0
-            else:
-                r = math.hypot(dx[i], dy[j])
-                a = 1.0 - r / radius
-                z = gain * (params[9] * (0.0 if 0.0 >= a else a))
-                z = z if z > 0.0 else 0.0
-                v[k] = z if z < hi else hi
-            wv[k] = w[k] * v[k]
+    peak = params[9]
+    for k in range(p * p):  # inf: 1 - inf / radius = -inf, a value of 0 as for any r >= radius
+        a = 1.0 - r[k] / radius
+        z = gain * (peak * (0.0 if 0.0 >= a else a))
+        z = z if z > 0.0 else 0.0
+        v[k] = z if z < hi else hi
+        wv[k] = w[k] * v[k]
     mean = _pairwise_sum(wv)
     for k in range(p * p):
         d = v[k] - mean

@@ -764,23 +764,34 @@ class FieldBatch:
     def _stats(self, t_s: Any, swarms: Any, which: int) -> np.ndarray:
         if swarms is None and not self._any_tv:  # the hot path: cached per field
             return (self._z if which == 0 else self._var).copy()
+        if swarms is None and self._shared:  # one time-varying field
+            return self._shared_stats(t_s, len(self._fields), which)
         rows = self._rows(swarms)
         base = self._z if which == 0 else self._var
         out = base[rows].copy()
         tv = self._tv[rows]
         if tv.any():
+            if self._shared:
+                return self._shared_stats(t_s, len(rows), which)
             t = np.broadcast_to(np.asarray(0.0 if t_s is None else t_s, dtype=np.float64),
                                 (len(rows),))
-            if self._shared:  # one field: once per distinct time
-                stat = self._fields[0].z_gt if which == 0 else self._fields[0].variance
-                if len(t) == 1 or bool((t == t[0]).all()):
-                    return np.full(len(t), stat(float(t[0])))
-                times, inverse = np.unique(t, return_inverse=True)
-                return np.array([stat(float(u)) for u in times.tolist()])[inverse.ravel()]
             for i in np.flatnonzero(tv).tolist():
                 f = self._fields[rows[i]]
                 out[i] = f.z_gt(float(t[i])) if which == 0 else f.variance(float(t[i]))
         return out
+
+    def _shared_stats(self, t_s: Any, k: int, which: int) -> np.ndarray:
+        """The shared time-varying field's ROI mean or variance at ``k`` swarms' times, once
+        per distinct time."""
+        stat = self._fields[0].z_gt if which == 0 else self._fields[0].variance
+        t = np.asarray(0.0 if t_s is None else t_s, dtype=np.float64)
+        if t.ndim == 0 or t.size == 1:
+            return np.full(k, stat(float(t.reshape(-1)[0])))
+        t = np.broadcast_to(t, (k,))
+        if bool((t == t[0]).all()):
+            return np.full(k, stat(float(t[0])))
+        times, inverse = np.unique(t, return_inverse=True)
+        return np.array([stat(float(u)) for u in times.tolist()])[inverse.ravel()]
 
     def z_gt(self, t_s: Any = None, swarms: Any = None) -> np.ndarray:
         """Ground truth (ROI mean) per swarm ``(k,)``; ``t_s`` matters for time-varying fields
