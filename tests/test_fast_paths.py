@@ -409,6 +409,15 @@ def test_a_kernel_called_with_constants_compiles_once():
     assert constant(a) == 1 and counter(a) == 3
     assert [str(sig[1]) for sig in add.signatures] == ["int64"]
     assert mixed() == 2.5  # a heterogeneous tuple index must stay a literal
+def test_bench_moving_row_summary_without_timing():
+    from kilo_env.benchmarks import bench
+
+    assert "moving" in bench.ROWS
+    cases = [{"swarms": 1, "robots": 10, "ratio": 1.6}, {"swarms": 16, "robots": 40, "ratio": 2.5}]
+    rows = bench.summarise({"moving": {"cases": cases}})
+    assert [r["met"] for r in rows] == [True, False]
+    assert rows[0]["ratio"] == pytest.approx(2.0 / 1.6)
+    assert "ParallelEnv 1x10" in rows[0]["row"] and "KiloVecEnv 16x40" in rows[1]["row"]
 
 
 def test_a_cold_kernel_cache_gets_one_notice(tmp_path, monkeypatch):
