@@ -226,6 +226,24 @@ def test_kill_during_a_checkpoint_write_leaves_temp_files_that_resume_removes(tm
     assert PPO.load(run / "model.zip", device="cpu").num_timesteps >= 960
 
 
+def test_stale_temp_files_of_every_run_file_are_removed(tmp_path):
+    """A kill can land during any of a run's atomic writes: the data-only policy's json/npz
+    and the selection's json leave temp names too (seen: a kill -9 during a checkpoint's
+    ``policy_<steps>.json``)."""
+    from kilo_env.training.checkpoint import remove_stale_temp_files
+
+    ckpt = tmp_path / "checkpoints"
+    ckpt.mkdir()
+    stale = [ckpt / ".policy_0000000960.17zna4xx.tmp.json",
+             ckpt / ".policy_0000000960.k2.tmp.npz", tmp_path / ".policy.a1.tmp.npz",
+             tmp_path / ".selection.b2.tmp.json"]
+    kept = [ckpt / ".notes.tmp.json", tmp_path / "policy.json", ckpt / ".policy.tmp.json"]
+    for p in stale + kept:
+        p.write_text("x")
+    assert remove_stale_temp_files(tmp_path) == sorted(stale)
+    assert all(p.exists() for p in kept)
+
+
 def test_kill_9_mid_run_then_resume_continues_from_the_checkpoint(tmp_path, capsys):
     run = tmp_path / "run"
     proc = _spawn_train(tiny_config(total_steps=10_000_000), run, tmp_path)
