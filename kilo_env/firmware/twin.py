@@ -35,6 +35,9 @@ class ExportedPolicy:
         env: the kilo_env ParallelEnv it acts in (its contract: layout, r_comm, dt, episode
             length); the export's checks apply (whole-mm r_comm, the firmware's sender cap).
         trust_pickle: as for :class:`~kilo_env.training.policy.PPOPolicy`.
+        network: ``"integer"`` (the firmware's network) or ``"float"``: the float policy,
+            acting as deployed, on the robot's integer observations decoded back to floats
+            (what the rounding alone changes).
     """
 
     @classmethod
@@ -51,17 +54,22 @@ class ExportedPolicy:
                              "is the env's)")
         return cls(path, env, **kwargs)
 
-    def __init__(self, path: str | os.PathLike, env: Any, trust_pickle: bool | None = None):
+    def __init__(self, path: str | os.PathLike, env: Any, trust_pickle: bool | None = None,
+                 network: str = "integer"):
         from kilo_env.firmware.build import check_network_fits
         from kilo_env.firmware.export import footprint_options
         from kilo_env.firmware.qnet import actor_widths
         from kilo_env.training.policy import PPOPolicy
 
-        network = PPOPolicy.for_env(path, env, sampling="none", trust_pickle=trust_pickle)
-        check_network_fits(actor_widths(network), **footprint_options(network.train_config))
+        if network not in ("integer", "float"):
+            raise ValueError(f"network must be 'integer' or 'float', got {network!r}")
+        actor = PPOPolicy.for_env(path, env, sampling="none", trust_pickle=trust_pickle)
+        check_network_fits(actor_widths(actor), **footprint_options(actor.train_config))
         self.contract = Contract.for_env(env)
-        self.qnet = QuantNet.from_policy(network, self.contract)
-        self.path = network.path
+        self.qnet = QuantNet.from_policy(actor, self.contract)
+        self.path = actor.path
+        self.float_policy = (PPOPolicy.for_env(path, env, trust_pickle=trust_pickle)
+                             if network == "float" else None)
         self._light = self.contract.layout.own_offsets["light"]
         self._change = self.contract.layout.own_offsets["light_change"]
         self.n_agents = 0
@@ -72,6 +80,8 @@ class ExportedPolicy:
         self.n_agents = int(n_agents)
         self._rng = policy_rng(seed, UNIFORM_STREAM)
         self._previous = None
+        if self.float_policy is not None:
+            self.float_policy.reset(seed, n_agents)
 
     def robot_observations(self, observations: np.ndarray) -> np.ndarray:
         """The robots' integer observations ``(n, D)`` int64 of env observations, the light
@@ -89,5 +99,8 @@ class ExportedPolicy:
             self.reset(None, self.n_agents)
         if self.n_agents == 0:
             return np.zeros((0, 3), dtype=np.int64)
+        q = self.robot_observations(obs)
+        if self.float_policy is not None:
+            return self.float_policy.act(self.contract.from_robot(q))
         u = self._rng.integers(0, DRAW_SCALE, size=(self.n_agents, DRAWS), dtype=np.int64)
-        return self.qnet.act(self.robot_observations(obs), u)
+        return self.qnet.act(q, u)
