@@ -51,3 +51,22 @@ def test_the_twin_needs_its_env_and_a_network_that_fits(tmp_path):
         ExportedPolicy.for_env(big, env)
     assert [p.name for p in ExportedPolicy.loaded_files(run)][:3] == [
         "policy.json", "policy.npz", "model.zip"]
+
+
+def test_the_float_network_on_the_robots_rounded_observations(tmp_path):
+    """``network="float"`` separates the rounding from the quantisation: the float policy,
+    acting as deployed, on the robot's integer observations decoded back to floats."""
+    from kilo_env.training.policy import PPOPolicy
+
+    run = _random_run(tmp_path / "run", deploy_sampling="motion")
+    env = kilo_env.parallel_env(n_robots=6, max_cycles=20, field="radial")
+    with pytest.raises(ValueError, match="network must be 'integer' or 'float'"):
+        ExportedPolicy(run, env, network="half")
+    twin = ExportedPolicy(run, env, network="float")
+    ref = PPOPolicy.for_env(run, env)
+    obs, _ = env.reset(seed=2)
+    twin.reset(2, 6)
+    ref.reset(2, 6)
+    o = np.stack([obs[a] for a in env.agents])
+    rounded = twin.contract.from_robot(twin.contract.to_robot(o))
+    np.testing.assert_array_equal(twin.act(o), ref.act(rounded))
