@@ -391,6 +391,10 @@ def add_protocol_arguments(subparsers: Any) -> argparse.ArgumentParser:
                     help="also score every --ppo policy as its firmware export acts: the "
                     "integer network on the robots' integer observations, sampled parts "
                     "drawn from 16-bit uniforms (label [exported]; kilo_env.firmware.twin)")
+    ev.add_argument("--rounded", action="store_true",
+                    help="also score every --ppo policy as the float network acting on the "
+                    "robots' rounded integer observations (label [rounded]): the part of "
+                    "--exported's difference that the rounding alone makes")
     ev.add_argument("--reference", default="paper", metavar="LABEL",
                     help="the policy the probability of improvement is against (default "
                     "paper, the firmware variant; added if not given)")
@@ -479,11 +483,12 @@ def _protocol_evaluate(args: argparse.Namespace) -> int:
 
     policies += [ppo_runs(p, label, args.ppo_sampling)
                  for p, label in zip(args.ppo, ppo_labels(args.ppo), strict=True)]
-    if args.exported:
-        if not args.ppo:
-            raise ValueError("--exported scores the --ppo policies as exported: give --ppo DIR")
-        policies += [ppo_runs(p, label, exported=True)
-                     for p, label in zip(args.ppo, ppo_labels(args.ppo), strict=True)]
+    for flag in ("exported", "rounded"):
+        if getattr(args, flag):
+            if not args.ppo:
+                raise ValueError(f"--{flag} scores the --ppo policies as deployed: give --ppo DIR")
+            policies += [ppo_runs(p, label, **{flag: True})
+                         for p, label in zip(args.ppo, ppo_labels(args.ppo), strict=True)]
     labels = [p.label for p in policies]
     if len(set(labels)) != len(labels):
         raise ValueError(f"each policy may be given once, got {labels}")

@@ -264,12 +264,15 @@ def seed_dirs(path: str | os.PathLike) -> list[tuple[int, Path]]:
 
 
 def ppo_runs(path: str | os.PathLike, label: str | None = None,
-             sampling: str | None = None, exported: bool = False) -> PolicyRuns:
+             sampling: str | None = None, exported: bool = False,
+             rounded: bool = False) -> PolicyRuns:
     """A PPO policy: a multi-seed directory (``DIR/seed<S>/model.zip``: one run per seed) or
     one run directory / model ``.zip``. ``sampling``: how it acts (``PPOPolicy``'s
     ``sampling``; None: the run's ``deploy_sampling``), added to the label as ``[MODE]``;
     ``exported``: as its firmware export acts instead (``exported:DIR``, the integer network,
-    :mod:`kilo_env.firmware.twin`), labelled ``[exported]``.
+    :mod:`kilo_env.firmware.twin`), labelled ``[exported]``; ``rounded``: the float network
+    acting as deployed on the robots' rounded observations (``exported:DIR`` with
+    ``network="float"``), labelled ``[rounded]``.
     ValueError when it holds no model, or a seed folder has no final model yet (finish it
     with ``kilo-env protocol train``)."""
     path = Path(path)
@@ -283,10 +286,15 @@ def ppo_runs(path: str | os.PathLike, label: str | None = None,
                              f"{sampling!r}")
         label, kw = f"{label}[{sampling}]", (("sampling", sampling),)
     kind = "ppo"
-    if exported:
+    if exported and rounded:
+        raise ValueError("pass either exported or rounded, not both")
+    if exported or rounded:
         if sampling is not None:
-            raise ValueError("--exported acts as the firmware does: it takes no --ppo-sampling")
-        kind, label = "exported", f"{label}[exported]"
+            raise ValueError("--exported / --rounded act as deployed: they take no "
+                             "--ppo-sampling")
+        kind, label = "exported", f"{label}[{'exported' if exported else 'rounded'}]"
+        if rounded:
+            kw = (("network", "float"),)
     seeds = seed_dirs(path)
     if seeds:
         missing = [str(d) for _, d in seeds if not (d / "model.zip").is_file()]

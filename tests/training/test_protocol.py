@@ -171,14 +171,18 @@ def test_exported_scores_the_runs_as_their_firmware(seed_runs, tmp_path, capsys)
     assert all(spec.startswith("exported:") for _, spec, _ in runs.runs)
     with pytest.raises(ValueError, match="no --ppo-sampling"):
         ppo_runs(seed_runs, sampling="none", exported=True)
+    rounded = ppo_runs(seed_runs, rounded=True)
+    assert rounded.label.endswith("[rounded]")
+    assert all(dict(kw) == {"network": "float"} for _, _, kw in rounded.runs)
     out = tmp_path / "p"
     base = ["protocol", "evaluate", "--suite", "paper", "--fields", "radial", "--policy",
             "paper", "--episodes", "5", "--max-cycles", "10", "--robots", "10", "--workers",
             "1", "--reps", "200", "--out", str(out), "--no-progress"]
     code, _, err = _cli(capsys, *base, "--exported")
     assert code == 2 and "give --ppo DIR" in err
-    code, _, err = _cli(capsys, *base, "--ppo", str(seed_runs), "--exported")
+    code, _, err = _cli(capsys, *base, "--ppo", str(seed_runs), "--exported", "--rounded")
     assert code == 0, err
     table = (out / "protocol_paper.md").read_text()
     assert f"| ppo({seed_runs.name}) " in table
     assert f"| ppo({seed_runs.name})[exported] " in table
+    assert f"| ppo({seed_runs.name})[rounded] " in table
