@@ -929,13 +929,15 @@ def run(args: argparse.Namespace) -> int:
             return 2
     res["machine"]["load_end"] = _load()
     print_report(res)
-    if args.json:
-        from kilo_env.atomic import atomic_path
+    from kilo_env.atomic import atomic_unit, atomic_write
 
-        with atomic_path(args.json) as tmp, open(tmp, "w") as fh:
-            json.dump({"results": res, "summary": summarise(res)}, fh, indent=2, default=str)
-    if args.plot and "scaling" in res:
-        plot_scaling(res, args.plot)
+    with atomic_unit():  # --json and --plot as one unit
+        if args.json:
+            with atomic_write(args.json) as fh:
+                json.dump({"results": res, "summary": summarise(res)}, fh, indent=2,
+                          default=str)
+        if args.plot and "scaling" in res:
+            plot_scaling(res, args.plot)
     return 0
 
 

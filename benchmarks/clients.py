@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from kilo_env.atomic import atomic_write
+
 BEGIN, END = "<!-- clients:begin (benchmarks/clients.py) -->", "<!-- clients:end -->"
 N_ROBOTS = 40
 SWARMS = 16
@@ -320,7 +322,8 @@ def write_between_markers(path: Path, text: str) -> None:
                          "in that order")
     head, rest = old.split(BEGIN)
     _, tail = rest.split(END)
-    path.write_text(f"{head}{BEGIN}\n{text}\n{END}{tail}")
+    with atomic_write(path, newline="") as fh:
+        fh.write(f"{head}{BEGIN}\n{text}\n{END}{tail}")
 
 
 def main(argv: list[str] | None = None) -> int:

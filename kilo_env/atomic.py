@@ -1,5 +1,6 @@
-"""Atomic file writes: results are never left half-written; and checks that an output can be
-written at all, made before the work that produces it."""
+"""Atomic file writes: results are never left half-written; several files written as one unit
+(:func:`atomic_unit`); and checks that an output can be written at all, made before the work
+that produces it."""
 
 from __future__ import annotations
 
@@ -8,11 +9,12 @@ import os
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
+from contextvars import ContextVar
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "atomic_write", "check_writable_dir", "check_writable_file",
-           "fsync_path"]
+__all__ = ["atomic_path", "atomic_unit", "atomic_write", "check_writable_dir",
+           "check_writable_file", "fsync_path"]
 
 
 def _umask() -> int:
@@ -33,7 +35,9 @@ def _umask() -> int:
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """A temporary path beside ``path`` to write to; flushed to disk and renamed onto ``path``
     only on success (with the usual permissions for a new file), deleted on failure or
-    interrupt. A reader sees the old file or the whole new one, never a part."""
+    interrupt. A reader sees the old file or the whole new one, never a part. A symlink at
+    ``path`` is replaced, never written through. An OSError of the block that names no other
+    file names ``path``. Inside :func:`atomic_unit` the rename waits for the unit's end."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     _check_replaceable(path)
@@ -41,14 +45,73 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
                                 suffix=f".tmp{path.suffix}")
     os.close(fd)
     tmp = Path(name)
+    unit = _UNIT.get()
     try:
-        yield tmp
+        try:
+            yield tmp
+        except OSError as err:
+            named = _named(err, tmp, path)
+            if named is err:
+                raise
+            raise named from err
         os.chmod(tmp, 0o666 & ~_umask())
         fsync_path(tmp)
-        os.replace(tmp, path)
+        if unit is None:
+            os.replace(tmp, path)
+        else:
+            unit.append((tmp, path))
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+def _named(err: OSError, tmp: Path, path: Path) -> OSError:
+    """``err`` naming ``path`` where it named the temporary file or no file."""
+    if err.filename not in (None, str(tmp), tmp):
+        return err
+    return OSError(err.errno, err.strerror or str(err) or type(err).__name__, str(path))
+
+
+_UNIT: ContextVar[list[tuple[Path, Path]] | None] = ContextVar("kilo_env_atomic_unit",
+                                                                default=None)
+"""The ``(temporary, final)`` paths of the :func:`atomic_unit` being written, if any."""
+
+
+@contextmanager
+def atomic_unit() -> Iterator[None]:
+    """Every :func:`atomic_path` / :func:`atomic_write` in the block is part of one unit: each
+    file goes to its temporary sibling, and all are renamed into place (in the order they
+    were completed) only when the whole block succeeded. On any error or interrupt every
+    temporary file is deleted and the earlier files are all as they were; an OSError names
+    the file. A unit inside a unit joins the outer one."""
+    if _UNIT.get() is not None:
+        yield
+        return
+    pending: list[tuple[Path, Path]] = []
+    token = _UNIT.set(pending)
+    try:
+        yield
+        for _, path in pending:  # checked again before any rename: nothing half-replaced
+            _check_replaceable(path)
+    except BaseException as err:
+        for tmp, _ in pending:
+            tmp.unlink(missing_ok=True)
+        if isinstance(err, OSError):
+            err.add_note("nothing was replaced: the earlier files are as they were")
+        raise
+    finally:
+        _UNIT.reset(token)
+    done = 0
+    try:
+        for tmp, path in pending:
+            os.replace(tmp, path)
+            done += 1
+    except BaseException:
+        for tmp, _ in pending[done:]:
+            tmp.unlink(missing_ok=True)
+        raise
+    for folder in dict.fromkeys(path.parent for _, path in pending):
+        fsync_path(folder)
 
 
 def _check_replaceable(path: Path) -> None:

@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from kilo_env.atomic import atomic_write, check_writable_dir, check_writable_file
+from kilo_env.atomic import atomic_unit, atomic_write, check_writable_dir, check_writable_file
 from kilo_env.baselines import POLICY_NAMES as POLICIES
 from kilo_env.baselines.experiments.sweep import path_arg, seed_arg
 from kilo_env.checks import positive_int
@@ -555,9 +555,10 @@ def run_episode(args: argparse.Namespace) -> int:
 
     env, frames, rows, wall = play_episode(args)
     out: Path = args.out
-    gif = save_animation(frames, out / "episode.gif", fps=env.metadata["render_fps"])
-    csv_path = _write_csv(rows, out / "metrics.csv")
-    picture = _write_summary_picture(frames[-1], rows, out / "final.png")
+    with atomic_unit():  # the three files as one unit: all new, or all as they were
+        gif = save_animation(frames, out / "episode.gif", fps=env.metadata["render_fps"])
+        csv_path = _write_csv(rows, out / "metrics.csv")
+        picture = _write_summary_picture(frames[-1], rows, out / "final.png")
     print(f"{args.max_cycles} steps of {args.robots} robots on the {args.field} field "
           f"({args.policy} policy) in {wall:.1f} s wall time")
     print(format_metrics(rows[-1]))
@@ -641,7 +642,9 @@ def evaluate_suites(args: argparse.Namespace) -> int:
     for s in chosen:
         print()
         print(S.format_suite_tables(results[s.name]))
-        json_path, png_path = S.write_suite_outputs(results[s.name], args.out)
+    with atomic_unit():  # every suite's files as one unit
+        written = [S.write_suite_outputs(results[s.name], args.out) for s in chosen]
+    for json_path, png_path in written:
         print(f"wrote {json_path}" + (f", {png_path}" if png_path else ""))
     sweep.cleanup()
     return 0

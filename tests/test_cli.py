@@ -73,3 +73,31 @@ def test_render_rejects_unknown_suffix(tmp_path, capsys):
         main(["render", "--steps", "2", "--out", str(tmp_path / "x.txt")])
     assert err.value.code == 2
     assert ".gif, .mp4 or .png" in capsys.readouterr().err
+
+
+def test_run_writes_its_files_as_one_unit(tmp_path):
+    """Issue 19: a symlinked output is replaced, not written through; a full disk (a
+    file-size limit) while ``run --seed 1`` writes final.png over seed 0's files: one line
+    naming the file, and seed 0's three files as they were (the GIF, written first, too)."""
+    from tests.outputs import main_with_file_size_limit, tree
+
+    out = tmp_path / "o"
+    out.mkdir()
+    victim = tmp_path / "victim.csv"
+    victim.write_text("not written by kilo-env")
+    (out / "metrics.csv").symlink_to(victim)
+    args = ["run", "--robots", "5", "--max-cycles", "10", "--frame-every", "10",
+            "--no-progress", "--out"]
+    assert main([*args, str(out)]) == 0
+    assert victim.read_text() == "not written by kilo-env"
+    assert not (out / "metrics.csv").is_symlink()
+    before = tree(out)
+    assert main([*args, str(tmp_path / "sizes"), "--seed", "1"]) == 0  # seed 1's file sizes
+    gif, png = ((tmp_path / "sizes" / name).stat().st_size for name in ("episode.gif",
+                                                                          "final.png"))
+    assert gif < png
+    proc = main_with_file_size_limit([*args, str(out), "--seed", "1"], (gif + png) // 2)
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(out / "final.png") in lines[0], proc.stderr
+    assert tree(out) == before

@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from kilo_env.atomic import atomic_unit
 from kilo_env.checks import int_at_least, positive_int, seed_arg
 from kilo_env.config import FIELD_CHOICES
 from kilo_env.trust import add_trust_pickle_argument, apply_trust_pickle
@@ -498,15 +499,18 @@ def _protocol_evaluate(args: argparse.Namespace) -> int:
     for name in names:  # every suite's --fields checked before any episode runs
         suite(name).with_overrides(fields=fields)
     t0 = time.perf_counter()
+    results = []
     for name in names:
-        result = evaluate_protocol(policies, name, seed=args.seed, episodes=args.episodes,
-                                   reference=args.reference, max_cycles=args.max_cycles,
-                                   robots=args.robots, fields=fields, reps=args.reps,
-                                   workers=args.workers, progress=not args.no_progress)
-        md, js, png = write_protocol_outputs(result, args.out)
-        print(format_protocol_table(result))
-        print(f"wrote {md}, {js}" + (f", {png}" if png else ""))
+        results.append(evaluate_protocol(
+            policies, name, seed=args.seed, episodes=args.episodes, reference=args.reference,
+            max_cycles=args.max_cycles, robots=args.robots, fields=fields, reps=args.reps,
+            workers=args.workers, progress=not args.no_progress))
+        print(format_protocol_table(results[-1]))
         print()
+    with atomic_unit():  # every suite's files as one unit
+        written = [write_protocol_outputs(result, args.out) for result in results]
+    for md, js, png in written:
+        print(f"wrote {md}, {js}" + (f", {png}" if png else ""))
     print(f"{len(policies)} policies on suite(s) {', '.join(names)} in "
           f"{time.perf_counter() - t0:.0f} s")
     return 0

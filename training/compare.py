@@ -3,7 +3,8 @@
 Every policy runs through :func:`kilo_env.baselines.experiments.harness.evaluate` with the
 same env keywords,
 episode count and seed, so episode ``k`` starts from the same swarm for every policy. The
-output (all written atomically):
+output (written as one unit, :func:`kilo_env.atomic.atomic_unit`: all new or all as
+before):
 
 - ``DIR/compare.md``  -- the table (mean +- std over episodes of the final-step metrics);
 - ``DIR/compare.json`` -- the same numbers with min/max, the env keywords and the seed;
@@ -29,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from kilo_env.atomic import atomic_path, atomic_write
+from kilo_env.atomic import atomic_path, atomic_unit, atomic_write
 from kilo_env.baselines.experiments.harness import Evaluation, evaluate, write_results
 from kilo_env.baselines.experiments.suites import (
     PolicySpec,
@@ -112,24 +113,24 @@ def run_compare(entries: Sequence[Entry], env_kwargs: dict[str, Any], episodes: 
                 progress: bool = True) -> dict[str, Evaluation]:
     """Evaluate every entry on the same episodes and write the outputs (module docstring)."""
     out = Path(out_dir)
-    results: dict[str, Evaluation] = {}
-    for entry in entries:
-        result = evaluate(entry.make, entry.name, env_kwargs, episodes=episodes, seed=seed,
-                          record_every=record_every, progress=progress)
-        write_results(result, out / _slug(entry.name))
-        results[entry.name] = result
+    results = {entry.name: evaluate(entry.make, entry.name, env_kwargs, episodes=episodes,
+                                    seed=seed, record_every=record_every, progress=progress)
+               for entry in entries}
     summaries = {name: r.summary()["final"] for name, r in results.items()}
     first = next(iter(results.values()))
-    with atomic_write(out / "compare.json") as fh:
-        json.dump({"env": first.config, "episodes": episodes, "seed": seed,
-                   "final": summaries}, fh, indent=2)
-        fh.write("\n")
     table = format_table(summaries)
     header = (f"{episodes} episodes, seed {seed}, env {json.dumps(first.config)}; errors / "
               "Var_ROI(field), mean +- std over episodes of the final step\n\n")
-    with atomic_write(out / "compare.md") as fh:
-        fh.write(header + table + "\n")
-    plot_error_curves(results, out / "error_curves.png")
+    with atomic_unit():  # every file of the comparison as one unit
+        for name, result in results.items():
+            write_results(result, out / _slug(name))
+        with atomic_write(out / "compare.json") as fh:
+            json.dump({"env": first.config, "episodes": episodes, "seed": seed,
+                       "final": summaries}, fh, indent=2)
+            fh.write("\n")
+        with atomic_write(out / "compare.md") as fh:
+            fh.write(header + table + "\n")
+        plot_error_curves(results, out / "error_curves.png")
     return results
 
 
@@ -247,12 +248,13 @@ def run_suite_compare(suites: Sequence[str], t_sw: int = 80, ppo: Sequence[str] 
               for n in names]
     results = run_suites(suite_policies(t_sw, ppo), chosen, seed=seed, workers=workers,
                          progress=progress)
-    for by_policy in results.values():
-        write_suite_outputs(by_policy, out_dir)
     runs = {label: Path(p) for label, p in zip(ppo_labels(ppo), ppo, strict=True)
             if Path(p).is_dir()}
-    if runs:
-        plot_training_curves(runs, Path(out_dir) / "training_curves.png")
+    with atomic_unit():  # every suite's files and the training curves as one unit
+        for by_policy in results.values():
+            write_suite_outputs(by_policy, out_dir)
+        if runs:
+            plot_training_curves(runs, Path(out_dir) / "training_curves.png")
     return results
 
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from kilo_env.atomic import atomic_unit
 from kilo_env.training.checkpoint import CHECKPOINT_DIR, load_model, load_normalize_stats
 from kilo_env.training.policy import normalize_path_of, resolve_run_files
 from kilo_env.training.policy_data import write_policy_data
@@ -32,10 +33,11 @@ def convert_run(path: Path) -> list[Path]:
     model_path = resolve_run_files(path)[0]
     models = [model_path, *sorted((model_path.parent / CHECKPOINT_DIR).glob("model_*.zip"))]
     written = []
-    for m in models:
-        norm = normalize_path_of(m)
-        stats = load_normalize_stats(norm) if norm.is_file() else None
-        written.append(write_policy_data(load_model(m), stats, m)[0])
+    with atomic_unit():  # the run's policy files as one unit
+        for m in models:
+            norm = normalize_path_of(m)
+            stats = load_normalize_stats(norm) if norm.is_file() else None
+            written.append(write_policy_data(load_model(m), stats, m)[0])
     return written
 
 

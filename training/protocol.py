@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from kilo_env.atomic import atomic_path, atomic_write
+from kilo_env.atomic import atomic_path, atomic_unit, atomic_write
 
 __all__ = [
     "MIN_EPISODES",
@@ -482,17 +482,19 @@ def plot_protocol(result: ProtocolResult, path: str | os.PathLike) -> Path | Non
 
 def write_protocol_outputs(result: ProtocolResult, out_dir: str | os.PathLike
                            ) -> tuple[Path, Path, Path | None]:
-    """``OUT/protocol_SUITE.md``, ``.json`` (every per-episode score) and ``.png``, each
-    written atomically."""
+    """``OUT/protocol_SUITE.md``, ``.json`` (every per-episode score) and ``.png``, written
+    as one unit (:func:`~kilo_env.atomic.atomic_unit`)."""
     out = Path(out_dir)
     name = result.suite.name
     md, js = out / f"protocol_{name}.md", out / f"protocol_{name}.json"
-    with atomic_write(js) as fh:
-        json.dump(result.to_dict(), fh, indent=2)
-        fh.write("\n")
-    with atomic_write(md) as fh:
-        fh.write(format_protocol_table(result) + "\n")
-    return md, js, plot_protocol(result, out / f"protocol_{name}.png")
+    with atomic_unit():
+        with atomic_write(js) as fh:
+            json.dump(result.to_dict(), fh, indent=2)
+            fh.write("\n")
+        with atomic_write(md) as fh:
+            fh.write(format_protocol_table(result) + "\n")
+        png = plot_protocol(result, out / f"protocol_{name}.png")
+    return md, js, png
 
 
 # ================================================================================ training

@@ -9,8 +9,9 @@ The loop, CleanRL-style in plain sight:
    PPO learn until the stage's share of the agent-steps is done;
 3. checkpoint every ``checkpoint_every`` agent-steps, at the end of every stage and on
    Ctrl-C / SIGTERM; ``resume=True`` continues from the newest checkpoint;
-4. write ``DIR/model.zip``, ``DIR/vecnormalize.pkl`` and ``DIR/train.json`` (each atomically,
-   ``train.json`` last: it marks the final model complete).
+4. write ``DIR/model.zip``, ``DIR/vecnormalize.pkl`` and ``DIR/train.json`` (one unit,
+   :func:`~kilo_env.atomic.atomic_unit`; ``train.json`` last: it marks the final model
+   complete).
 
 Faults: the process holds ``DIR/.lock`` (a second run in the same directory is refused);
 temporary files of writes a kill interrupted are removed at the next start; a fresh run
@@ -45,6 +46,7 @@ from stable_baselines3.common.logger import Logger, configure
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecNormalize
 
+from kilo_env.atomic import atomic_unit
 from kilo_env.training.callbacks import (
     CheckpointCallback,
     EpisodeMetricsCallback,
@@ -274,20 +276,21 @@ def _already_done(config: TrainConfig, saved: TrainConfig, run_dir: Path,
             f"total_steps {config.total_steps:,}; nothing to do (pass a --total-steps above "
             f"{steps:,} to train on, or none to finish the run at its "
             f"{saved.total_steps:,})")
-    copy_atomic(ckpt / state.model, final)
-    copy_atomic(ckpt / state.vecnormalize, run_dir / NORMALIZE_FILE)
-    if data_paths(ckpt / state.model)[0].is_file():
-        copy_policy_data(ckpt / state.model, final)
-    summary = {
-        "num_timesteps": int(steps),
-        "wall_time_s": float(state.wall_time_s),
-        "stage_bounds": config.stage_bounds(),
-        "torch_threads": config.torch_threads,
-        "final_from_checkpoint": state.model,
-    }
-    if config.select_episodes:  # the kill may have come during the selection
-        summary["selection"] = _select(config, run_dir, progress=False)
-    write_json(run_dir / SUMMARY_FILE, summary)
+    with atomic_unit():  # the final files as one unit, train.json last
+        copy_atomic(ckpt / state.model, final)
+        copy_atomic(ckpt / state.vecnormalize, run_dir / NORMALIZE_FILE)
+        if data_paths(ckpt / state.model)[0].is_file():
+            copy_policy_data(ckpt / state.model, final)
+        summary = {
+            "num_timesteps": int(steps),
+            "wall_time_s": float(state.wall_time_s),
+            "stage_bounds": config.stage_bounds(),
+            "torch_threads": config.torch_threads,
+            "final_from_checkpoint": state.model,
+        }
+        if config.select_episodes:  # the kill may have come during the selection
+            summary["selection"] = _select(config, run_dir, progress=False)
+        write_json(run_dir / SUMMARY_FILE, summary)
     notice(f"checkpoint {ckpt / state.model} already reaches total_steps "
            f"{config.total_steps:,} ({steps:,} agent-steps); wrote the final model from it")
     return final
@@ -378,18 +381,19 @@ def _run(config: TrainConfig, run_dir: Path, state: CheckpointState | None, prog
                 raise TrainingInterrupted(state) from None
         if model is None:  # pragma: no cover - train() returns before when nothing is left
             raise NothingToDo(f"nothing to train in {run_dir}")
-        # the final files, each atomic; train.json last: it marks the final model complete
-        save_model(model, env, run_dir / MODEL_FILE, run_dir / NORMALIZE_FILE)
-        summary = {
-            "num_timesteps": int(model.num_timesteps),
-            "wall_time_s": clock.elapsed(),
-            "stage_bounds": bounds,
-            "torch_threads": config.torch_threads,
-        }
-        if config.select_episodes:
-            summary["selection"] = _select(config, run_dir, progress)
-            summary["wall_time_s"] = clock.elapsed()
-        write_json(run_dir / SUMMARY_FILE, summary)
+        # the final files as one unit; train.json last: it marks the final model complete
+        with atomic_unit():
+            save_model(model, env, run_dir / MODEL_FILE, run_dir / NORMALIZE_FILE)
+            summary = {
+                "num_timesteps": int(model.num_timesteps),
+                "wall_time_s": clock.elapsed(),
+                "stage_bounds": bounds,
+                "torch_threads": config.torch_threads,
+            }
+            if config.select_episodes:
+                summary["selection"] = _select(config, run_dir, progress)
+                summary["wall_time_s"] = clock.elapsed()
+            write_json(run_dir / SUMMARY_FILE, summary)
     finally:
         if env is not None:
             env.close()

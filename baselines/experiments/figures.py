@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from kilo_env.atomic import atomic_write, check_writable_dir
+from kilo_env.atomic import atomic_unit, atomic_write, check_writable_dir
 from kilo_env.baselines.experiments import studies as ex
 from kilo_env.baselines.experiments.sweep import (
     add_sweep_arguments,
@@ -245,26 +245,27 @@ def run(args: argparse.Namespace) -> int:
         print(f"kilo-env figures: interrupted{where}", file=sys.stderr)
         return int(getattr(err, "exit_code", 130))
     summary["wall_time_s"]["simulate"] = round(time.perf_counter() - t_start, 2)
-    makers = {3: _figure3, 4: _figure4, 5: _figure5, 6: _figure6, 7: _figure7}
-    for number in figures:
-        bar.set_description(f"figure {number}")
-        t0 = time.perf_counter()
-        files, numbers = makers[number](runner, config, out)
-        summary["wall_time_s"][f"fig{number}"] = round(time.perf_counter() - t0, 2)
-        summary["key_numbers"][f"fig{number}"] = numbers
-        written += files
-    bar.close()
-    wall = time.perf_counter() - t_start
-    summary["wall_time_s"]["total"] = round(wall, 2)
-    summary["cpu_count"] = os.cpu_count()
-    summary["backend"] = _backend()
-    summary["workers"] = {"backend": sweep.backend, "workers": sweep.workers or (
-        default_workers() if sweep.backend == "process" else "cluster")}
-    summary_path = out / "summary.json"
-    with atomic_write(summary_path) as fh:
-        json.dump(_jsonable(summary), fh, indent=2)
-        fh.write("\n")
-    written.append(summary_path)
+    with atomic_unit():  # every figure's files and summary.json as one unit
+        makers = {3: _figure3, 4: _figure4, 5: _figure5, 6: _figure6, 7: _figure7}
+        for number in figures:
+            bar.set_description(f"figure {number}")
+            t0 = time.perf_counter()
+            files, numbers = makers[number](runner, config, out)
+            summary["wall_time_s"][f"fig{number}"] = round(time.perf_counter() - t0, 2)
+            summary["key_numbers"][f"fig{number}"] = numbers
+            written += files
+        bar.close()
+        wall = time.perf_counter() - t_start
+        summary["wall_time_s"]["total"] = round(wall, 2)
+        summary["cpu_count"] = os.cpu_count()
+        summary["backend"] = _backend()
+        summary["workers"] = {"backend": sweep.backend, "workers": sweep.workers or (
+            default_workers() if sweep.backend == "process" else "cluster")}
+        summary_path = out / "summary.json"
+        with atomic_write(summary_path) as fh:
+            json.dump(_jsonable(summary), fh, indent=2)
+            fh.write("\n")
+        written.append(summary_path)
     sweep.cleanup()
     times = ", ".join(f"fig {k[3:]} {v:.0f} s" for k, v in summary["wall_time_s"].items()
                       if k.startswith("fig"))

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 import kilo_env
-from kilo_env.atomic import atomic_path
+from kilo_env.atomic import atomic_unit, atomic_write
 from kilo_env.baselines.policy import Policy, episode_seed, run_episode
 from kilo_env.checks import int_at_least
 
@@ -172,28 +172,20 @@ def _evaluate_spec(policy: str, name: str, env_kwargs: dict[str, Any], episodes:
 
 
 def write_results(result: Evaluation, out_dir: str | os.PathLike) -> tuple[Path, Path]:
-    """``out_dir/summary.json`` and ``out_dir/timeseries.csv`` as one unit: both are written
-    to temporary files first and renamed into place only when both are complete (the CSV,
-    then the summary), so an error (a full disk) leaves the previous pair as it was; the
-    OSError names the file being written."""
+    """``out_dir/summary.json`` and ``out_dir/timeseries.csv`` as one unit
+    (:func:`~kilo_env.atomic.atomic_unit`): an error (a full disk) leaves the previous pair
+    as it was, and the OSError names the file being written."""
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     summary_path, csv_path = out / "summary.json", out / "timeseries.csv"
     keys = list(dict.fromkeys(k for row in result.timeseries for k in row))
-    with atomic_path(summary_path) as tmp_summary, atomic_path(csv_path) as tmp_csv:
-        current = csv_path
-        try:
-            with open(tmp_csv, "w", newline="") as fh:
-                writer = csv.DictWriter(fh, fieldnames=keys)
-                writer.writeheader()
-                writer.writerows(result.timeseries)
-            current = summary_path
-            with open(tmp_summary, "w") as fh:
-                json.dump(result.summary(), fh, indent=2)
-                fh.write("\n")
-        except OSError as err:
-            raise OSError(err.errno, f"cannot write {current} ({err.strerror or err}); the "
-                          f"previous results in {out} are kept", str(current)) from err
+    with atomic_unit():
+        with atomic_write(csv_path, newline="") as fh:
+            writer = csv.DictWriter(fh, fieldnames=keys)
+            writer.writeheader()
+            writer.writerows(result.timeseries)
+        with atomic_write(summary_path) as fh:
+            json.dump(result.summary(), fh, indent=2)
+            fh.write("\n")
     return summary_path, csv_path
 
 

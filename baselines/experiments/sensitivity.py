@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from kilo_env.atomic import atomic_path, atomic_write
+from kilo_env.atomic import atomic_path, atomic_unit, atomic_write
 
 __all__ = ["CONDITIONS", "RADIO_COLUMNS", "RADIO_CONDITIONS", "Condition",
            "argos_channel_in_start_patch", "run_radio_study",
@@ -175,8 +175,10 @@ def _write_study_csv(path: Path, rows: list[dict[str, Any]], columns: Sequence[s
                     + "\n")
 
 
+@atomic_unit()
 def write_sensitivity(rows: list[dict[str, Any]], out_dir: str | os.PathLike) -> list[Path]:
-    """``sensitivity.csv``, ``sensitivity.json`` and ``sensitivity.png`` in ``out_dir``."""
+    """``sensitivity.csv``, ``sensitivity.json`` and ``sensitivity.png`` in ``out_dir``, as
+    one unit (:func:`~kilo_env.atomic.atomic_unit`)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _write_study_csv(out / "sensitivity.csv", rows, COLUMNS, quote_names=True)
@@ -318,8 +320,9 @@ def run_radio_study(runs: int = 3, seed: int = 0, workers: int = 2, disperse_s: 
     return _study_rows(conditions, results, runs, RADIO_COLUMNS, with_paper=False)
 
 
+@atomic_unit()
 def write_radio_study(rows: list[dict[str, Any]], out_dir: str | os.PathLike) -> list[Path]:
-    """``radio.csv`` and ``radio.json`` in ``out_dir``."""
+    """``radio.csv`` and ``radio.json`` in ``out_dir``, as one unit."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     _write_study_csv(out / "radio.csv", rows, RADIO_COLUMNS, quote_names=False)

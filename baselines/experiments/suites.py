@@ -43,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from kilo_env.atomic import atomic_path, atomic_write
+from kilo_env.atomic import atomic_path, atomic_unit, atomic_write
 from kilo_env.baselines.experiments.harness import Evaluation, summarise
 from kilo_env.checks import int_at_least
 
@@ -504,8 +504,10 @@ def plot_suite(results: dict[str, SuiteResult], path: str | os.PathLike) -> Path
 
 def write_suite_outputs(results: dict[str, SuiteResult], out_dir: str | os.PathLike
                         ) -> tuple[Path, Path | None]:
-    """``out_dir/suite_NAME.json`` and ``out_dir/suite_NAME.png``."""
+    """``out_dir/suite_NAME.json`` and ``out_dir/suite_NAME.png``, as one unit
+    (:func:`~kilo_env.atomic.atomic_unit`)."""
     name = next(iter(results.values())).suite.name
     out = Path(out_dir)
-    return (write_suite_json(results, out / f"suite_{name}.json"),
-            plot_suite(results, out / f"suite_{name}.png"))
+    with atomic_unit():
+        return (write_suite_json(results, out / f"suite_{name}.json"),
+                plot_suite(results, out / f"suite_{name}.png"))

@@ -60,3 +60,31 @@ def test_compare_two_runs_of_the_same_name_get_two_rows(tmp_path):
         "ppo(a/run/model.zip)", "ppo(b/run/model.zip)"]
     with pytest.raises(ValueError, match="the same model as --ppo"):
         ppo_labels([str(a), str(tmp_path / "a" / ".." / "a" / "run")])
+
+
+def test_compare_writes_its_files_as_one_unit(tmp_path):
+    """Issue 19: a symlinked output is replaced, not written through; a full disk (a
+    file-size limit) while ``compare --seed 1`` writes error_curves.png over seed 0's
+    results: one line naming the file, and every file of seed 0 (the per-policy folders,
+    compare.json and .md, written before the plot) as it was."""
+    from kilo_env.cli import main
+    from tests.outputs import main_with_file_size_limit, tree
+
+    out = tmp_path / "cmp"
+    out.mkdir()
+    victim = tmp_path / "victim.md"
+    victim.write_text("not written by kilo-env")
+    (out / "compare.md").symlink_to(victim)
+    args = ["compare", "--robots", "5", "--max-cycles", "10", "--episodes", "1",
+            "--no-progress", "--out", str(out)]
+    assert main(args) == 0
+    assert victim.read_text() == "not written by kilo-env"
+    assert not (out / "compare.md").is_symlink()
+    before = tree(out)
+    limit = (out / "error_curves.png").stat().st_size // 2
+    assert max(len(v) for k, v in before.items() if k != "error_curves.png") < limit
+    proc = main_with_file_size_limit([*args, "--seed", "1"], limit)
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(out / "error_curves.png") in lines[0], proc.stderr
+    assert tree(out) == before

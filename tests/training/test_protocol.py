@@ -133,6 +133,36 @@ def test_protocol_evaluate_end_to_end(seed_runs, tmp_path, capsys):
     assert not list(out.glob(".*tmp*"))
 
 
+def test_protocol_evaluate_writes_its_files_as_one_unit(tmp_path):
+    """Issue 19: a symlinked output is replaced, not written through; a full disk (a
+    file-size limit) while ``protocol evaluate --seed 1`` writes the plot over seed 0's
+    results: one line naming the file, and seed 0's table and JSON (written before the plot)
+    as they were."""
+    from tests.outputs import main_with_file_size_limit, tree
+
+    out = tmp_path / "protocol"
+    out.mkdir()
+    victim = tmp_path / "victim.json"
+    victim.write_text("not written by kilo-env")
+    (out / "protocol_paper.json").symlink_to(victim)
+    args = ["protocol", "evaluate", "--suite", "paper", "--fields", "radial", "--policy",
+            "paper", "--policy", "random", "--episodes", "5", "--max-cycles", "10",
+            "--robots", "5", "--workers", "1", "--reps", "100", "--no-progress", "--out",
+            str(out)]
+    assert main(args) == 0
+    assert victim.read_text() == "not written by kilo-env"
+    assert not (out / "protocol_paper.json").is_symlink()
+    before = tree(out)
+    png = out / "protocol_paper.png"
+    limit = png.stat().st_size // 2
+    assert max(len(v) for k, v in before.items() if k != png.name) < limit
+    proc = main_with_file_size_limit([*args, "--seed", "1"], limit)
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and str(png) in lines[0], proc.stderr
+    assert tree(out) == before
+
+
 def test_protocol_evaluate_refuses_bad_input(seed_runs, tmp_path, capsys):
     base = ["protocol", "evaluate", "--suite", "paper", "--out", str(tmp_path / "o"),
             "--no-progress"]
