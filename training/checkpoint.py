@@ -51,8 +51,8 @@ LATEST_FILE = "latest.json"
 LOCK_FILE = ".lock"
 KEEP_CHECKPOINTS = 3
 
-TEMP_FILE = re.compile(r"\.(?:(?:model|vecnormalize)(?:_\d+)?|config|train|imitation|latest)"
-                       r"\.[A-Za-z0-9_]+\.tmp\.(?:zip|pkl|json)")
+TEMP_FILE = re.compile(r"\.(?:(?:model|vecnormalize|policy)(?:_\d+)?|config|train|imitation|"
+                       r"latest|selection)\.[A-Za-z0-9_]+\.tmp\.(?:zip|pkl|json|npz)")
 """Names of the temporary files of our atomic writes (``kilo_env.atomic.atomic_path``:
 ``.<stem>.<random>.tmp<suffix>``) in a run directory and its ``checkpoints/``."""
 TEMP_DIR = re.compile(r"\.rllib(?:_\d+)?\.tmp")

@@ -226,6 +226,22 @@ def test_kill_during_a_checkpoint_write_leaves_temp_files_that_resume_removes(tm
     assert PPO.load(run / "model.zip", device="cpu").num_timesteps >= 960
 
 
+def test_stale_temp_files_of_the_policy_data_are_removed_too(tmp_path):
+    """A kill during the write of a checkpoint's policy data (``policy_<steps>.npz`` /
+    ``.json``) or of ``selection.json`` left temporary files that resume did not remove."""
+    from kilo_env.training.checkpoint import remove_stale_temp_files
+
+    ckpt = tmp_path / "checkpoints"
+    ckpt.mkdir()
+    stale = [ckpt / ".policy_0000000640.ab_1.tmp.npz", ckpt / ".policy_0000000640.x9.tmp.json",
+             tmp_path / ".policy.k2.tmp.npz", tmp_path / ".selection.q7.tmp.json"]
+    mine = [ckpt / ".policy.npz.bak", tmp_path / "policy.tmp.npz"]
+    for path in stale + mine:
+        path.write_text("x")
+    assert remove_stale_temp_files(tmp_path) == sorted(stale)
+    assert all(p.exists() for p in mine)
+
+
 def test_kill_9_mid_run_then_resume_continues_from_the_checkpoint(tmp_path, capsys):
     run = tmp_path / "run"
     proc = _spawn_train(tiny_config(total_steps=10_000_000), run, tmp_path)
