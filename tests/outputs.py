@@ -35,3 +35,20 @@ def tree(folder: Path) -> dict[str, bytes | tuple[str, str]]:
         elif path.is_file():
             out[rel] = path.read_bytes()
     return out
+
+
+VICTIM_TEXT = "not written by kilo-env"
+
+
+def plant_symlink(out: Path, name: str) -> Path:
+    """``out/name`` made a symlink to a file beside ``out`` (returned), holding
+    :data:`VICTIM_TEXT`: a command that writes ``name`` must replace the link, not the file."""
+    victim = out.parent / f"victim{Path(name).suffix}"
+    victim.write_text(VICTIM_TEXT)
+    (out / name).symlink_to(victim)
+    return victim
+
+
+def not_written_through(out: Path, name: str, victim: Path) -> bool:
+    """True when ``out/name`` is a regular file now and ``victim`` still holds its text."""
+    return victim.read_text() == VICTIM_TEXT and not (out / name).is_symlink()

@@ -79,18 +79,15 @@ def test_run_writes_its_files_as_one_unit(tmp_path):
     """Issue 19: a symlinked output is replaced, not written through; a full disk (a
     file-size limit) while ``run --seed 1`` writes final.png over seed 0's files: one line
     naming the file, and seed 0's three files as they were (the GIF, written first, too)."""
-    from tests.outputs import main_with_file_size_limit, tree
+    from tests.outputs import main_with_file_size_limit, not_written_through, plant_symlink, tree
 
     out = tmp_path / "o"
     out.mkdir()
-    victim = tmp_path / "victim.csv"
-    victim.write_text("not written by kilo-env")
-    (out / "metrics.csv").symlink_to(victim)
+    victim = plant_symlink(out, "metrics.csv")
     args = ["run", "--robots", "5", "--max-cycles", "10", "--frame-every", "10",
             "--no-progress", "--out"]
     assert main([*args, str(out)]) == 0
-    assert victim.read_text() == "not written by kilo-env"
-    assert not (out / "metrics.csv").is_symlink()
+    assert not_written_through(out, "metrics.csv", victim)
     before = tree(out)
     assert main([*args, str(tmp_path / "sizes"), "--seed", "1"]) == 0  # seed 1's file sizes
     gif, png = ((tmp_path / "sizes" / name).stat().st_size for name in ("episode.gif",

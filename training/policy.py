@@ -74,6 +74,12 @@ def normalize_path_of(model_path: Path) -> Path:
                                 else NORMALIZE_FILE)
 
 
+def sampled_parts(sampling: str, n_parts: int) -> tuple[bool, ...]:
+    """Which of ``n_parts`` action components ``sampling`` draws (:data:`SAMPLING_MODES`:
+    ``"all"`` every one, ``"motion"`` the first); the others take their most likely value."""
+    return tuple(sampling == "all" or (sampling == "motion" and k == 0) for k in range(n_parts))
+
+
 def policy_actions(policy: Any, obs: Any, sampling: str, generator: Any) -> np.ndarray:
     """``(n, parts)`` int64 actions of an SB3 policy for the float32 tensor ``obs``: each
     MultiDiscrete part sampled from ``generator`` (a torch Generator) where ``sampling``
@@ -82,9 +88,10 @@ def policy_actions(policy: Any, obs: Any, sampling: str, generator: Any) -> np.n
 
     with torch.no_grad():
         dist = policy.get_distribution(obs)
+        drawn = sampled_parts(sampling, len(dist.distribution))
         parts = []
         for k, d in enumerate(dist.distribution):
-            if sampling == "all" or (sampling == "motion" and k == 0):
+            if drawn[k]:
                 parts.append(torch.multinomial(d.probs, 1, generator=generator)[:, 0])
             else:
                 parts.append(d.probs.argmax(dim=-1))

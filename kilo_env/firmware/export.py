@@ -360,10 +360,12 @@ def export_ppo(out: str | Path, run: str | Path, env: Any = None,
 def footprint_options(cfg: Any) -> dict[str, Any]:
     """:func:`~kilo_env.firmware.build.network_footprint`'s options for a run's config (None:
     an argmax network on absolute levels)."""
+    from kilo_env.training.policy import sampled_parts
+
     if cfg is None:
         return {"sampled": 0, "relative": False}
-    sampled = {"none": 0, "motion": 1, "all": 3}[cfg.deploy_sampling]
-    return {"sampled": sampled, "relative": cfg.levels == "relative"}
+    parts = sampled_parts(cfg.deploy_sampling, 3)  # motion, update rule, signal
+    return {"sampled": sum(parts), "relative": cfg.levels == "relative"}
 
 
 def export_policy(spec: str, out: str | Path, **kwargs: Any) -> Project:

@@ -269,9 +269,9 @@ class QuantNet:
         clock_mode = cfg.clock if cfg is not None else "episode"
         clock_h = cfg.clock_horizon_s if cfg is not None else None
         levels = cfg.levels if cfg is not None else "absolute"
-        sampling = cfg.deploy_sampling if cfg is not None else "none"
-        sampled = tuple(sampling == "all" or (sampling == "motion" and k == 0)
-                        for k in range(len(nvec)))
+        from kilo_env.training.policy import sampled_parts
+
+        sampled = sampled_parts(cfg.deploy_sampling if cfg is not None else "none", len(nvec))
         return cls._build(contract, mean, np.sqrt(var + eps), clip, clock_mode, clock_h,
                           layers, nvec, levels=levels, sampled=sampled)
 

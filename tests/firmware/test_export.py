@@ -11,6 +11,7 @@ import pytest
 from kilo_env.firmware.cli import add_export_parser, run_export
 from kilo_env.firmware.export import export_policy
 from tests.firmware.conftest import need
+from tests.outputs import tree
 
 
 def _parse(argv):
@@ -114,18 +115,6 @@ def test_cli_replay_needs_check(tmp_path):
 
 
 # ---------------------------------------------------------------------- one unit (issue 19)
-def _tree(folder):
-    """Every file under ``folder`` (relative path -> bytes; symlinks as their target)."""
-    out = {}
-    for path in sorted(folder.rglob("*")):
-        rel = str(path.relative_to(folder))
-        if path.is_symlink():
-            out[rel] = ("symlink", str(path.readlink()))
-        elif path.is_file():
-            out[rel] = path.read_bytes()
-    return out
-
-
 def _export(out, *extra):
     return run_export(_parse(["export", "--policy", "paper", "--out", str(out), *extra]))
 
@@ -137,11 +126,11 @@ def test_export_refuses_a_folder_that_is_not_an_earlier_export(tmp_path):
     out.mkdir()
     (out / "Makefile").write_text("my build\n")
     (out / "README.md").write_text("my notes\n")
-    before = _tree(out)
+    before = tree(out)
     with pytest.raises(ValueError, match=r"not an earlier export .*--force") as err:
         _export(out)
     assert "\n" not in str(err.value) and str(out) in str(err.value)
-    assert _tree(out) == before
+    assert tree(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["mine"]  # no temporary left
     # an export.json that is not this tool's does not make it an export
     (out / "export.json").write_text('{"something": "else"}\n')
@@ -180,11 +169,11 @@ def test_export_never_writes_through_a_symlink(tmp_path):
     (out / "shim").rename(tmp_path / "real_shim")
     (out / "shim").symlink_to(tmp_path / "real_shim", target_is_directory=True)
     (tmp_path / "real_shim" / "kilolib.h").write_text("mine\n")
-    shim_before = _tree(tmp_path / "real_shim")
+    shim_before = tree(tmp_path / "real_shim")
     assert _export(out) == 0
     assert notes.read_text() == "my notes\n"
     assert not (out / "main.c").is_symlink() and "kilolib" in (out / "main.c").read_text()
-    assert not (out / "shim").is_symlink() and _tree(tmp_path / "real_shim") == shim_before
+    assert not (out / "shim").is_symlink() and tree(tmp_path / "real_shim") == shim_before
     link = tmp_path / "link"
     link.symlink_to(out, target_is_directory=True)
     with pytest.raises(ValueError, match="symlink"):
@@ -201,7 +190,7 @@ def test_export_failing_mid_write_keeps_the_previous_project(tmp_path):
 
     out = tmp_path / "fw"
     assert _export(out, "--set", "threshold_mm=55") == 0
-    before = _tree(out)
+    before = tree(out)
     limit = 8192  # paper.c (about 10 kB) cannot be written; the files before it can
     assert (out / "paper.c").stat().st_size > limit > (out / "main.c").stat().st_size
     code = textwrap.dedent(f"""
@@ -218,7 +207,7 @@ def test_export_failing_mid_write_keeps_the_previous_project(tmp_path):
     assert proc.returncode == 1, proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and str(out / "paper.c") in lines[0], proc.stderr
-    assert _tree(out) == before
+    assert tree(out) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["fw"]
 
 

@@ -68,18 +68,15 @@ def test_compare_writes_its_files_as_one_unit(tmp_path):
     results: one line naming the file, and every file of seed 0 (the per-policy folders,
     compare.json and .md, written before the plot) as it was."""
     from kilo_env.cli import main
-    from tests.outputs import main_with_file_size_limit, tree
+    from tests.outputs import main_with_file_size_limit, not_written_through, plant_symlink, tree
 
     out = tmp_path / "cmp"
     out.mkdir()
-    victim = tmp_path / "victim.md"
-    victim.write_text("not written by kilo-env")
-    (out / "compare.md").symlink_to(victim)
+    victim = plant_symlink(out, "compare.md")
     args = ["compare", "--robots", "5", "--max-cycles", "10", "--episodes", "1",
             "--no-progress", "--out", str(out)]
     assert main(args) == 0
-    assert victim.read_text() == "not written by kilo-env"
-    assert not (out / "compare.md").is_symlink()
+    assert not_written_through(out, "compare.md", victim)
     before = tree(out)
     limit = (out / "error_curves.png").stat().st_size // 2
     assert max(len(v) for k, v in before.items() if k != "error_curves.png") < limit

@@ -138,20 +138,17 @@ def test_protocol_evaluate_writes_its_files_as_one_unit(tmp_path):
     file-size limit) while ``protocol evaluate --seed 1`` writes the plot over seed 0's
     results: one line naming the file, and seed 0's table and JSON (written before the plot)
     as they were."""
-    from tests.outputs import main_with_file_size_limit, tree
+    from tests.outputs import main_with_file_size_limit, not_written_through, plant_symlink, tree
 
     out = tmp_path / "protocol"
     out.mkdir()
-    victim = tmp_path / "victim.json"
-    victim.write_text("not written by kilo-env")
-    (out / "protocol_paper.json").symlink_to(victim)
+    victim = plant_symlink(out, "protocol_paper.json")
     args = ["protocol", "evaluate", "--suite", "paper", "--fields", "radial", "--policy",
             "paper", "--policy", "random", "--episodes", "5", "--max-cycles", "10",
             "--robots", "5", "--workers", "1", "--reps", "100", "--no-progress", "--out",
             str(out)]
     assert main(args) == 0
-    assert victim.read_text() == "not written by kilo-env"
-    assert not (out / "protocol_paper.json").is_symlink()
+    assert not_written_through(out, "protocol_paper.json", victim)
     before = tree(out)
     png = out / "protocol_paper.png"
     limit = png.stat().st_size // 2
