@@ -175,8 +175,8 @@ def test_protocol_evaluate_refuses_bad_input(seed_runs, tmp_path, capsys):
 
 
 def test_ppo_sampling_picks_how_the_runs_act(seed_runs, tmp_path, capsys):
-    """``--ppo-sampling none`` scores the runs as the firmware export acts (most likely
-    action of every part): its own label, the mode in every run's keywords."""
+    """``--ppo-sampling none`` scores the runs by the most likely action of every part: its
+    own label, the mode in every run's keywords."""
     runs = ppo_runs(seed_runs, sampling="none")
     assert runs.label.endswith("[none]")
     assert all(dict(kw) == {"sampling": "none"} for _, _, kw in runs.runs)
