@@ -58,6 +58,8 @@ from typing import Any
 
 import numpy as np
 
+from kilo_env.atomic import add_force_argument, apply_force
+
 TARGETS = {
     "env_vs_mpe2": 100.0,
     "vecenv_rate": 1_000_000.0,
@@ -948,6 +950,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--reps", type=int, default=5, help="repetitions per row (median)")
     parser.add_argument("--quick", action="store_true",
                         help="fewer steps per repetition (a smoke run, noisier)")
+    add_force_argument(parser)
     parser.add_argument("--no-peers", action="store_true", help="skip mpe2 and VMAS")
     parser.add_argument("--json", metavar="PATH", help="write all results as JSON")
     parser.add_argument("--plot", metavar="PATH", help="write the scaling plot (PNG)")
@@ -1017,7 +1020,9 @@ def run(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="kilo-env bench", description=__doc__.split("\n")[0])
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    with apply_force(args):
+        return run(args)
 
 
 if __name__ == "__main__":  # pragma: no cover

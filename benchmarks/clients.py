@@ -322,7 +322,7 @@ def write_between_markers(path: Path, text: str) -> None:
                          "in that order")
     head, rest = old.split(BEGIN)
     _, tail = rest.split(END)
-    with atomic_write(path, newline="") as fh:
+    with atomic_write(path, newline="", guard=False) as fh:  # the rest of the file kept
         fh.write(f"{head}{BEGIN}\n{text}\n{END}{tail}")
 
 

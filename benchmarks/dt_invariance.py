@@ -29,6 +29,8 @@ from typing import Any
 
 import numpy as np
 
+from kilo_env.atomic import add_force_argument, apply_force
+
 
 def dispersion_radius_m(env: Any) -> float:
     """Mean distance of the robots from their centroid [m]."""
@@ -157,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", type=_setting, action="append", default=[], metavar="KEY=VALUE",
                     help="extra parallel_env keyword (repeatable), e.g. motion_noise=0")
     ap.add_argument("--json", metavar="PATH", help="also write every value as JSON")
+    add_force_argument(ap)
     args = ap.parse_args(argv)
     if args.seeds < 2 or args.time <= 0 or args.workers < 1 or any(d <= 0 for d in args.dt):
         ap.error("--seeds must be >= 2, --time, --workers and every --dt > 0")
@@ -175,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         from kilo_env.atomic import atomic_write
 
-        with atomic_write(args.json, "w") as f:
+        with apply_force(args), atomic_write(args.json, "w") as f:
             json.dump({"args": {"dt": args.dt, "seeds": args.seeds, "time_s": args.time,
                                 "variant": args.variant, "env": env_kwargs,
                                 "sigmas": args.sigmas},

@@ -1,10 +1,20 @@
 """Atomic file writes: results are never left half-written; several files written as one unit
-(:func:`atomic_unit`); and checks that an output can be written at all, made before the work
-that produces it."""
+(:func:`atomic_unit`); never a file kilo-env did not write replaced (:func:`written_by_kilo_env`,
+unless ``--force``: :func:`allow_overwrite`); and checks that an output can be written at all,
+made before the work that produces it.
+
+Every folder that kilo-env writes a result in holds a record, :data:`RECORD_NAME` (JSON: each
+file's name and SHA-256 as written). An existing file is replaced only when the record lists
+it with its present content: a file a user put there, or changed since, is refused with an
+error that names it, and the earlier files stay as they were. A folder or file path that is a
+symlink is never written through."""
 
 from __future__ import annotations
 
+import argparse
 import errno
+import hashlib
+import json
 import os
 import tempfile
 from collections.abc import Iterator
@@ -13,8 +23,22 @@ from contextvars import ContextVar
 from pathlib import Path
 from typing import Any
 
-__all__ = ["atomic_path", "atomic_unit", "atomic_write", "check_writable_dir",
-           "check_writable_file", "fsync_path"]
+__all__ = ["FORCE_HELP", "OVERWRITE_ENV", "RECORD_NAME", "add_force_argument", "allow_overwrite",
+           "apply_force", "atomic_path", "atomic_unit", "atomic_write", "check_writable_dir",
+           "check_writable_file", "fsync_path", "overwrite_enabled", "unguarded",
+           "written_by_kilo_env"]
+
+RECORD_NAME = ".kilo-env-files.json"
+"""The record of the files kilo-env wrote in a folder (module docstring)."""
+RECORD_FORMAT = "kilo-env-files"
+RECORD_MAX_BYTES = 16 * 2**20
+"""A larger record is not read (treated as listing nothing)."""
+OVERWRITE_ENV = "KILO_ENV_OVERWRITE"
+"""``1``: files kilo-env did not write may be replaced (``--force``); worker processes inherit
+it."""
+FORCE_HELP = ("also replace output files that kilo-env did not write, or that were changed "
+              "since it wrote them (by default such a file is refused, named in the error, "
+              "and left as it was)")
 
 
 def _umask() -> int:
@@ -32,15 +56,21 @@ def _umask() -> int:
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, guard: bool = True) -> Iterator[Path]:
     """A temporary path beside ``path`` to write to; flushed to disk and renamed onto ``path``
     only on success (with the usual permissions for a new file), deleted on failure or
-    interrupt. A reader sees the old file or the whole new one, never a part. A symlink at
-    ``path`` is replaced, never written through. An OSError of the block that names no other
+    interrupt. A reader sees the old file or the whole new one, never a part. An existing
+    ``path`` that kilo-env did not write is refused (:func:`written_by_kilo_env`; a symlink
+    counts as not written; ``--force`` replaces it, never writing through a link), checked
+    before the block runs and again before the rename; a folder that is a symlink is never
+    written in. The file is entered in the folder's record. ``guard=False``: neither checked
+    nor recorded (a cache's own entries). An OSError of the block that names no other
     file names ``path``. Inside :func:`atomic_unit` the rename waits for the unit's end."""
     path = Path(path)
+    guard = guard and not _UNGUARDED.get()
+    _check_parent(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    _check_replaceable(path)
+    _check_replaceable(path, guard)
     fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem[:100]}.",
                                 suffix=f".tmp{path.suffix}")
     os.close(fd)
@@ -56,10 +86,13 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
             raise named from err
         os.chmod(tmp, 0o666 & ~_umask())
         fsync_path(tmp)
+        digest = _sha256(tmp) if guard else None
         if unit is None:
+            _check_replaceable(path, guard)
             os.replace(tmp, path)
+            _record({path: digest})
         else:
-            unit.append((tmp, path))
+            unit.append((tmp, path, digest))
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -72,9 +105,10 @@ def _named(err: OSError, tmp: Path, path: Path) -> OSError:
     return OSError(err.errno, err.strerror or str(err) or type(err).__name__, str(path))
 
 
-_UNIT: ContextVar[list[tuple[Path, Path]] | None] = ContextVar("kilo_env_atomic_unit",
-                                                                default=None)
-"""The ``(temporary, final)`` paths of the :func:`atomic_unit` being written, if any."""
+_Pending = tuple[Path, Path, "str | None"]
+_UNIT: ContextVar[list[_Pending] | None] = ContextVar("kilo_env_atomic_unit", default=None)
+"""The ``(temporary, final, SHA-256 or None if unguarded)`` of the :func:`atomic_unit` being
+written, if any."""
 
 
 @contextmanager
@@ -87,14 +121,14 @@ def atomic_unit() -> Iterator[None]:
     if _UNIT.get() is not None:
         yield
         return
-    pending: list[tuple[Path, Path]] = []
+    pending: list[_Pending] = []
     token = _UNIT.set(pending)
     try:
         yield
-        for _, path in pending:  # checked again before any rename: nothing half-replaced
-            _check_replaceable(path)
+        for _, path, digest in pending:  # checked again before any rename: nothing half-replaced
+            _check_replaceable(path, digest is not None)
     except BaseException as err:
-        for tmp, _ in pending:
+        for tmp, _, _ in pending:
             tmp.unlink(missing_ok=True)
         if isinstance(err, OSError):
             err.add_note("nothing was replaced: the earlier files are as they were")
@@ -103,24 +137,177 @@ def atomic_unit() -> Iterator[None]:
         _UNIT.reset(token)
     done = 0
     try:
-        for tmp, path in pending:
+        for tmp, path, _ in pending:
             os.replace(tmp, path)
             done += 1
     except BaseException:
-        for tmp, _ in pending[done:]:
+        for tmp, _, _ in pending[done:]:
             tmp.unlink(missing_ok=True)
         raise
-    for folder in dict.fromkeys(path.parent for _, path in pending):
+    finally:
+        _record({path: digest for _, path, digest in pending[:done]})
+    for folder in dict.fromkeys(path.parent for _, path, _ in pending):
         fsync_path(folder)
 
 
-def _check_replaceable(path: Path) -> None:
+def _check_replaceable(path: Path, guard: bool = True) -> None:
     """Only a regular file (or nothing) is ever replaced: never a folder, and never a device,
-    pipe or socket (``--out /dev/null`` run as root would otherwise replace the device)."""
+    pipe or socket (``--out /dev/null`` run as root would otherwise replace the device); with
+    ``guard``, only a file kilo-env wrote (:func:`written_by_kilo_env`) unless
+    :func:`overwrite_enabled`."""
     if path.is_dir():
         raise IsADirectoryError(errno.EISDIR, "Is a folder, not a file", str(path))
     if os.path.lexists(path) and not path.is_symlink() and not path.is_file():
         raise OSError(errno.EINVAL, "Not a regular file (a device, pipe or socket)", str(path))
+    if guard and os.path.lexists(path) and not overwrite_enabled() and not (
+            written_by_kilo_env(path)):
+        what = "is a symlink" if path.is_symlink() else "exists"
+        raise FileExistsError(errno.EEXIST, f"{what} and kilo-env did not write it (or it was "
+                              "changed since): choose another output, or pass --force to "
+                              "replace it", str(path))
+
+
+def _check_parent(path: Path) -> None:
+    """A file is never written in a folder reached through a symlink (the folder itself)."""
+    parent = path.parent
+    if str(parent) not in ("", ".") and parent.is_symlink():
+        raise OSError(errno.ELOOP, "the folder is a symlink: kilo-env never writes through "
+                      f"one; give the folder itself ({parent.resolve()})", str(parent))
+
+
+# ---------------------------------------------------------------------- the record
+_UNGUARDED: ContextVar[bool] = ContextVar("kilo_env_unguarded", default=False)
+
+
+@contextmanager
+def unguarded() -> Iterator[None]:
+    """Every write in the block as ``guard=False``: a folder a command keeps as its own
+    internals (a run's checkpoints, a cache), where it replaces what it finds."""
+    token = _UNGUARDED.set(True)
+    try:
+        yield
+    finally:
+        _UNGUARDED.reset(token)
+
+
+def overwrite_enabled() -> bool:
+    """Whether files kilo-env did not write may be replaced (:data:`OVERWRITE_ENV`)."""
+    return os.environ.get(OVERWRITE_ENV) == "1"
+
+
+@contextmanager
+def allow_overwrite(allowed: bool = True) -> Iterator[None]:
+    """Within the block, files kilo-env did not write may be replaced (``--force``)."""
+    before = os.environ.get(OVERWRITE_ENV)
+    os.environ[OVERWRITE_ENV] = "1" if allowed else "0"
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(OVERWRITE_ENV, None)
+        else:
+            os.environ[OVERWRITE_ENV] = before
+
+
+def add_force_argument(parser: argparse.ArgumentParser, help: str = FORCE_HELP) -> None:
+    """Add ``--force`` (:data:`FORCE_HELP`) to ``parser``, once."""
+    if "--force" not in parser._option_string_actions:
+        parser.add_argument("--force", action="store_true", help=help)
+
+
+@contextmanager
+def apply_force(args: argparse.Namespace) -> Iterator[None]:
+    """Within the block, :data:`OVERWRITE_ENV` is set for this process and its workers if
+    ``--force`` was given (:func:`allow_overwrite`)."""
+    if getattr(args, "force", False):
+        with allow_overwrite():
+            yield
+    else:
+        yield
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _read_record(folder: Path) -> dict[str, str]:
+    """The record of ``folder``: file name -> SHA-256; empty when missing or not a valid
+    record (then nothing there counts as written by kilo-env)."""
+    rec = folder / RECORD_NAME
+    try:
+        if rec.is_symlink() or not rec.is_file() or rec.stat().st_size > RECORD_MAX_BYTES:
+            return {}
+        data = json.loads(rec.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    files = data.get("files") if isinstance(data, dict) else None
+    if data.get("format") != RECORD_FORMAT or not isinstance(files, dict):
+        return {}
+    return {k: v for k, v in files.items() if isinstance(k, str) and isinstance(v, str)}
+
+
+def written_by_kilo_env(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a regular file (not a symlink) that its folder's record lists with
+    its present content."""
+    path = Path(path)
+    if path.is_symlink() or not path.is_file():
+        return False
+    digest = _read_record(path.parent).get(path.name)
+    try:
+        return digest is not None and digest == _sha256(path)
+    except OSError:
+        return False
+
+
+def _record(written: dict[Path, str | None]) -> None:
+    """Enter the guarded files of ``written`` (path -> SHA-256, None: unguarded) in their
+    folders' records; entries of files no longer there are dropped. A record that cannot be
+    written leaves those files unlisted (a later run refuses them: the safe side)."""
+    by_folder: dict[Path, dict[str, str]] = {}
+    for path, digest in written.items():
+        if digest is not None:
+            by_folder.setdefault(path.parent, {})[path.name] = digest
+    for folder, entries in by_folder.items():
+        try:
+            _update_record(folder, entries)
+        except OSError:
+            pass
+
+
+def _update_record(folder: Path, entries: dict[str, str]) -> None:
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        try:
+            import fcntl
+
+            fcntl.flock(fd, fcntl.LOCK_EX)  # two commands in one folder: no lost entries
+        except (ImportError, OSError):
+            pass
+        files = {name: digest for name, digest in _read_record(folder).items()
+                 if name not in entries and os.path.lexists(folder / name)}
+        files.update(entries)
+        text = json.dumps({"format": RECORD_FORMAT, "version": 1,
+                           "files": dict(sorted(files.items()))}, indent=1) + "\n"
+        rec = folder / RECORD_NAME
+        tmp_fd, name = tempfile.mkstemp(dir=folder, prefix=".kilo-env-files.", suffix=".tmp")
+        try:
+            with os.fdopen(tmp_fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+            os.chmod(name, 0o666 & ~_umask())
+            if rec.is_symlink():
+                rec.unlink()
+            os.replace(name, rec)
+        except BaseException:
+            Path(name).unlink(missing_ok=True)
+            raise
+    finally:
+        os.close(fd)
 
 
 def fsync_path(path: Path) -> None:
@@ -139,12 +326,13 @@ def fsync_path(path: Path) -> None:
 
 
 @contextmanager
-def atomic_write(path: str | os.PathLike, mode: str = "w", **kwargs: Any) -> Iterator[Any]:
+def atomic_write(path: str | os.PathLike, mode: str = "w", guard: bool = True,
+                 **kwargs: Any) -> Iterator[Any]:
     """An open file on a temporary path beside ``path``, renamed into place on success (text
-    modes default to UTF-8)."""
+    modes default to UTF-8); ``guard``: as for :func:`atomic_path`."""
     if "b" not in mode:
         kwargs.setdefault("encoding", "utf-8")
-    with atomic_path(path) as tmp, open(tmp, mode, **kwargs) as fh:
+    with atomic_path(path, guard) as tmp, open(tmp, mode, **kwargs) as fh:
         yield fh
 
 
@@ -166,11 +354,29 @@ def _probe_dir(folder: Path, what: str, path: Path) -> None:
     os.rmdir(probe)
 
 
-def check_writable_dir(path: str | os.PathLike, what: str = "--out") -> Path:
+def check_writable_dir(path: str | os.PathLike, what: str = "--out",
+                       names: tuple[str, ...] | list[str] = ()) -> Path:
     """Check that ``path`` is, or can be made, a folder this process can write files in,
-    without creating it; ValueError naming ``what`` and ``path`` otherwise. Returns ``path``.
-    Made before a command's work, so a bad output folder fails in a second, not after hours."""
-    return _check_dir(Path(path), what, Path(path))
+    without creating it, and is not a symlink; and that none of the files ``names`` (relative
+    to it) that the command will write exists unless kilo-env wrote it (or ``--force``).
+    ValueError naming ``what`` and ``path`` otherwise. Returns ``path``. Made before a
+    command's work, so a bad output folder fails in a second, not after hours."""
+    path = Path(path)
+    if path.is_symlink():
+        raise ValueError(f"{what} {path} is a symlink: kilo-env never writes through one; "
+                         f"give the folder itself ({path.resolve()})")
+    _check_dir(path, what, path)
+    for name in names:
+        _check_not_foreign(path / name, what)
+    return path
+
+
+def _check_not_foreign(path: Path, what: str) -> None:
+    if os.path.lexists(path) and not overwrite_enabled() and not written_by_kilo_env(path):
+        kind = "is a symlink" if path.is_symlink() else "exists"
+        raise ValueError(f"{what}: {path} {kind} and kilo-env did not write it (or it was "
+                         "changed since): choose another output, or pass --force to replace "
+                         "it")
 
 
 def _check_dir(path: Path, what: str, shown: Path) -> Path:
@@ -197,4 +403,8 @@ def check_writable_file(path: str | os.PathLike, what: str = "--out") -> Path:
         raise ValueError(f"{what} {path} is not a regular file (a device, pipe or socket is "
                          "never replaced)")
     _check_dir(path.parent, what, path)
+    if path.parent.is_symlink() and str(path.parent) not in ("", "."):
+        raise ValueError(f"{what} {path}: its folder is a symlink: kilo-env never writes "
+                         f"through one; give the folder itself ({path.parent.resolve()})")
+    _check_not_foreign(path, what)
     return path

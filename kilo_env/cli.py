@@ -30,7 +30,14 @@ from pathlib import Path
 
 import numpy as np
 
-from kilo_env.atomic import atomic_unit, atomic_write, check_writable_dir, check_writable_file
+from kilo_env.atomic import (
+    add_force_argument,
+    apply_force,
+    atomic_unit,
+    atomic_write,
+    check_writable_dir,
+    check_writable_file,
+)
 from kilo_env.baselines import POLICY_NAMES as POLICIES
 from kilo_env.baselines.experiments.sweep import path_arg, seed_arg
 from kilo_env.checks import positive_int
@@ -134,6 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
         "control steps.",
     )
     add_trust_pickle_argument(ev)
+    add_force_argument(ev)
     ev.add_argument("--policy", default="paper", type=_policy_name,
                     help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
     ev.add_argument("--t-sw", type=positive_int, default=80, metavar="N",
@@ -213,6 +221,7 @@ def _add_no_progress(p: argparse.ArgumentParser) -> None:
 
 def _add_episode_arguments(p: argparse.ArgumentParser) -> None:
     add_trust_pickle_argument(p)
+    add_force_argument(p)
     p.add_argument("--policy", default="paper", type=_policy_name,
                    help=f"one of {', '.join(POLICIES)}, ppo:PATH, rllib:PATH (default paper)")
     p.add_argument("--t-sw", type=positive_int, default=80, metavar="N",
@@ -399,6 +408,11 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 def _dispatch(args: argparse.Namespace) -> int:
+    with apply_force(args):  # before the checks: they refuse files kilo-env did not write
+        return _dispatch_checked(args)
+
+
+def _dispatch_checked(args: argparse.Namespace) -> int:
     check_arguments(args)
     apply_trust_pickle(args)
     if args.command == "run":
@@ -454,7 +468,7 @@ def check_arguments(args: argparse.Namespace) -> None:
                 f"{MAX_FRAMES}: use --frame-every "
                 f"{math.ceil(args.max_cycles / (MAX_FRAMES - 2))} or more")
     if command == "run":
-        check_writable_dir(args.out, "--out")
+        check_writable_dir(args.out, "--out", RUN_FILES)
     elif command == "render":
         if args.out.suffix.lower() not in (".gif", ".mp4", ".png"):
             raise ValueError(f"--out must end in .gif, .mp4 or .png, got {args.out}")
@@ -474,11 +488,11 @@ def check_arguments(args: argparse.Namespace) -> None:
                 raise ValueError(f"--episodes x --max-cycles / --record-every keeps {rows} "
                                  f"metrics rows in memory; at most {MAX_ROWS}: raise "
                                  "--record-every")
-        check_writable_dir(args.out, "--out")
+        check_writable_dir(args.out, "--out", output_names(args))
         if args.cache_dir is not None:
             check_writable_dir(args.cache_dir, "--cache-dir")
     elif command in ("train", "compare") and getattr(args, "out", None) is not None:
-        check_writable_dir(args.out, "--out")
+        check_writable_dir(args.out, "--out", output_names(args))
         if command == "train" and getattr(args, "config", None) is not None and not getattr(
                 args, "resume", False):
             check_config_file(args.config)
@@ -486,7 +500,7 @@ def check_arguments(args: argparse.Namespace) -> None:
         from kilo_env.training.cli import check_protocol_arguments
 
         check_protocol_arguments(args)
-        check_writable_dir(args.out, "--out")
+        check_writable_dir(args.out, "--out", output_names(args))
         if args.protocol_command == "train" and args.config is not None:
             check_config_file(args.config)
     elif command == "export":
@@ -495,6 +509,31 @@ def check_arguments(args: argparse.Namespace) -> None:
         for flag in ("json", "plot"):
             if getattr(args, flag, None):
                 check_writable_file(Path(getattr(args, flag)), f"--{flag}")
+
+
+def output_names(args: argparse.Namespace) -> list[str]:
+    """The files in ``--out`` that ``evaluate``, ``compare`` and ``protocol evaluate`` will
+    write (checked before the work: none may be a file kilo-env did not write); the others'
+    files are checked when written."""
+    from kilo_env.baselines.experiments.harness import RESULT_FILES
+    from kilo_env.baselines.experiments.suites import parse_suite_names, suite_output_names
+
+    if args.command == "protocol":
+        if args.protocol_command != "evaluate":
+            return []
+        from kilo_env.training.protocol import protocol_output_names
+
+        return [n for s in parse_suite_names(args.suite or ["test"])
+                for n in protocol_output_names(s)]
+    if args.command not in ("evaluate", "compare"):
+        return []
+    if args.suite:
+        return [n for s in parse_suite_names(args.suite) for n in suite_output_names(s)]
+    if args.command == "evaluate":
+        return list(RESULT_FILES)
+    from kilo_env.training.compare import COMPARE_FILES
+
+    return list(COMPARE_FILES)
 
 
 def check_config_file(path: Path) -> None:
@@ -550,15 +589,19 @@ def play_episode(args: argparse.Namespace):
     return env, frames, rows, time.perf_counter() - t0
 
 
+RUN_FILES = ("episode.gif", "metrics.csv", "final.png")
+"""What ``kilo-env run`` writes in ``--out``."""
+
+
 def run_episode(args: argparse.Namespace) -> int:
     from kilo_env.rendering import save_animation
 
     env, frames, rows, wall = play_episode(args)
-    out: Path = args.out
+    gif, csv_path, picture = (args.out / name for name in RUN_FILES)
     with atomic_unit():  # the three files as one unit: all new, or all as they were
-        gif = save_animation(frames, out / "episode.gif", fps=env.metadata["render_fps"])
-        csv_path = _write_csv(rows, out / "metrics.csv")
-        picture = _write_summary_picture(frames[-1], rows, out / "final.png")
+        gif = save_animation(frames, gif, fps=env.metadata["render_fps"])
+        csv_path = _write_csv(rows, csv_path)
+        picture = _write_summary_picture(frames[-1], rows, picture)
     print(f"{args.max_cycles} steps of {args.robots} robots on the {args.field} field "
           f"({args.policy} policy) in {wall:.1f} s wall time")
     print(format_metrics(rows[-1]))

@@ -1,12 +1,34 @@
-"""``kilo_env.atomic``: several files written as one unit (issue 19)."""
+"""``kilo_env.atomic``: several files written as one unit, never over a file kilo-env did not
+write, never through a symlink (issue 19)."""
 
 from __future__ import annotations
 
 import errno
+import json
+import subprocess
+import sys
 
 import pytest
 
-from kilo_env.atomic import atomic_path, atomic_unit, atomic_write
+from kilo_env.atomic import (
+    RECORD_NAME,
+    allow_overwrite,
+    atomic_path,
+    atomic_unit,
+    atomic_write,
+    check_writable_dir,
+    check_writable_file,
+    written_by_kilo_env,
+)
+
+
+def names(folder):
+    return sorted(p.name for p in folder.rglob("*") if p.name != RECORD_NAME)
+
+
+def write(path, text):
+    with atomic_write(path) as fh:
+        fh.write(text)
 
 
 def test_a_unit_renames_its_files_only_when_all_are_complete(tmp_path):
@@ -18,13 +40,14 @@ def test_a_unit_renames_its_files_only_when_all_are_complete(tmp_path):
         with atomic_write(b) as fh:
             fh.write("new b")
     assert a.read_text() == "new a" and b.read_text() == "new b"
-    assert sorted(p.name for p in tmp_path.rglob("*")) == ["a.json", "b.csv", "sub"]
+    assert names(tmp_path) == ["a.json", "b.csv", "sub"]
+    assert written_by_kilo_env(a) and written_by_kilo_env(b)
 
 
 def test_a_failed_unit_keeps_every_earlier_file_and_names_the_file(tmp_path):
     a, b = tmp_path / "a.json", tmp_path / "b.png"
-    a.write_text("old a")
-    b.write_text("old b")
+    write(a, "old a")
+    write(b, "old b")
     with pytest.raises(OSError) as err, atomic_unit():
         with atomic_write(a) as fh:
             fh.write("new a")
@@ -33,19 +56,106 @@ def test_a_failed_unit_keeps_every_earlier_file_and_names_the_file(tmp_path):
     assert err.value.filename == str(b) and err.value.errno == errno.EFBIG
     assert "nothing was replaced" in " ".join(err.value.__notes__)
     assert a.read_text() == "old a" and b.read_text() == "old b"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.json", "b.png"]
+    assert names(tmp_path) == ["a.json", "b.png"]
+    assert written_by_kilo_env(a) and written_by_kilo_env(b)  # the record still holds
 
 
-def test_a_symlinked_output_is_replaced_not_written_through(tmp_path):
+def test_a_file_kilo_env_did_not_write_is_refused_and_kept(tmp_path):
+    ours, theirs = tmp_path / "a.json", tmp_path / "b.csv"
+    write(ours, "old a")
+    theirs.write_text("the user's")
+    with pytest.raises(FileExistsError) as err, atomic_unit():
+        write(ours, "new a")
+        write(theirs, "new b")
+    assert err.value.filename == str(theirs) and "--force" in err.value.strerror
+    assert ours.read_text() == "old a" and theirs.read_text() == "the user's"
+    with allow_overwrite(), atomic_unit():  # --force
+        write(ours, "new a")
+        write(theirs, "new b")
+    assert ours.read_text() == "new a" and theirs.read_text() == "new b"
+    assert written_by_kilo_env(theirs)  # ours from now on
+
+
+def test_a_file_changed_since_kilo_env_wrote_it_is_refused(tmp_path):
+    path = tmp_path / "summary.json"
+    write(path, "v1")
+    write(path, "v2")  # its own file: replaced
+    path.write_text("edited by hand")
+    assert not written_by_kilo_env(path)
+    with pytest.raises(FileExistsError, match="changed since"):
+        write(path, "v3")
+    assert path.read_text() == "edited by hand"
+    with pytest.raises(ValueError, match=r"--out: .*summary.json exists and kilo-env did not"):
+        check_writable_dir(tmp_path, "--out", names=("summary.json", "absent.csv"))
+    with pytest.raises(ValueError, match="summary.json exists"):
+        check_writable_file(path, "--json")
+
+
+def test_a_forged_or_broken_record_lists_nothing(tmp_path):
+    path = tmp_path / "a.json"
+    path.write_text("the user's")
+    (tmp_path / RECORD_NAME).write_text("{not json")
+    assert not written_by_kilo_env(path)
+    (tmp_path / RECORD_NAME).write_text(json.dumps({"format": "other", "files": {
+        "a.json": "0" * 64}}))
+    assert not written_by_kilo_env(path)
+    with pytest.raises(FileExistsError):
+        write(path, "x")
+    assert path.read_text() == "the user's"
+
+
+def test_a_symlinked_output_is_refused_and_forced_replaced_not_written_through(tmp_path):
     victim = tmp_path / "victim.txt"
     victim.write_text("not ours")
     link = tmp_path / "out" / "a.json"
     link.parent.mkdir()
     link.symlink_to(victim)
-    with atomic_unit(), atomic_write(link) as fh:
-        fh.write("ours")
+    with pytest.raises(FileExistsError, match="is a symlink"), atomic_unit():
+        write(link, "ours")
+    assert link.is_symlink() and victim.read_text() == "not ours"
+    with allow_overwrite(), atomic_unit():
+        write(link, "ours")
     assert victim.read_text() == "not ours"
     assert not link.is_symlink() and link.read_text() == "ours"
+
+
+def test_a_symlinked_folder_is_never_written_in(tmp_path):
+    real = tmp_path / "real"
+    real.mkdir()
+    link = tmp_path / "out"
+    link.symlink_to(real, target_is_directory=True)
+    with pytest.raises(ValueError, match="is a symlink: kilo-env never writes through one"):
+        check_writable_dir(link)
+    with pytest.raises(ValueError, match="its folder is a symlink"):
+        check_writable_file(link / "a.json")
+    with allow_overwrite(), pytest.raises(OSError, match="never writes through"):
+        write(link / "a.json", "x")  # not even with --force
+    assert list(real.iterdir()) == []
+
+
+def test_the_record_keeps_entries_of_two_writers_and_drops_removed_files(tmp_path):
+    a, b, c = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    code = ("import sys; from kilo_env.atomic import atomic_write\n"
+            "for k in range(20):\n"
+            "    with atomic_write(sys.argv[1] + str(k)) as fh: fh.write(str(k))\n")
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(p)]) for p in (a, b)]
+    assert [p.wait(timeout=120) for p in procs] == [0, 0]
+    write(c, "c")
+    for p in (a, b):
+        for k in range(20):
+            assert written_by_kilo_env(f"{p}{k}")
+    (tmp_path / "a0").unlink()
+    write(c, "c2")
+    files = json.loads((tmp_path / RECORD_NAME).read_text())["files"]
+    assert "a0" not in files and "a1" in files and "c" in files
+
+
+def test_an_unguarded_write_neither_checks_nor_records(tmp_path):
+    path = tmp_path / "entry.npz"
+    path.write_text("a cache's stale entry")
+    with atomic_write(path, guard=False) as fh:
+        fh.write("fresh")
+    assert path.read_text() == "fresh" and not (tmp_path / RECORD_NAME).exists()
 
 
 def test_a_unit_inside_a_unit_joins_it(tmp_path):

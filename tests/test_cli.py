@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import csv
+import json
 import subprocess
 import sys
 
 import pytest
 from PIL import Image
 
+from kilo_env.atomic import RECORD_NAME
 from kilo_env.cli import main
 
 
@@ -25,7 +27,8 @@ def test_run_writes_gif_picture_and_metrics(tmp_path, capsys):
     assert len(rows) == 13
     assert float(rows[-1]["time_s"]) == 12.0
     assert Image.open(out / "final.png").size[0] > 100
-    assert sorted(p.name for p in out.iterdir()) == ["episode.gif", "final.png", "metrics.csv"]
+    assert sorted(p.name for p in out.iterdir() if p.name != RECORD_NAME) == [
+        "episode.gif", "final.png", "metrics.csv"]
 
 
 def test_run_without_matplotlib_says_what_final_png_lacks(tmp_path, capsys, monkeypatch):
@@ -62,7 +65,7 @@ def test_render_writes_a_video(tmp_path, suffix):
     assert main(["render", "--policy", "paper", "--robots", "8", "--steps", "20",
                  "--frame-every", "5", "--out", str(out)]) == 0
     assert out.stat().st_size > 1000
-    assert [p.name for p in tmp_path.iterdir()] == [out.name]
+    assert [p.name for p in tmp_path.iterdir() if p.name != RECORD_NAME] == [out.name]
     if suffix == ".gif":
         with Image.open(out) as gif:
             assert gif.n_frames == 5
@@ -75,19 +78,18 @@ def test_render_rejects_unknown_suffix(tmp_path, capsys):
     assert ".gif, .mp4 or .png" in capsys.readouterr().err
 
 
-def test_run_writes_its_files_as_one_unit(tmp_path):
-    """Issue 19: a symlinked output is replaced, not written through; a full disk (a
-    file-size limit) while ``run --seed 1`` writes final.png over seed 0's files: one line
-    naming the file, and seed 0's three files as they were (the GIF, written first, too)."""
-    from tests.outputs import main_with_file_size_limit, not_written_through, plant_symlink, tree
+def test_run_writes_its_files_as_one_unit(tmp_path, capsys):
+    """Issue 19: a file kilo-env did not write (a symlink, an edited file) is refused unless
+    --force, never written through; a full disk (a file-size limit) while ``run --seed 1``
+    writes final.png over seed 0's files: one line naming the file, and seed 0's three files
+    as they were (the GIF, written first, too)."""
+    from tests.outputs import main_with_file_size_limit, refuses_foreign_files, tree
 
     out = tmp_path / "o"
     out.mkdir()
-    victim = plant_symlink(out, "metrics.csv")
     args = ["run", "--robots", "5", "--max-cycles", "10", "--frame-every", "10",
             "--no-progress", "--out"]
-    assert main([*args, str(out)]) == 0
-    assert not_written_through(out, "metrics.csv", victim)
+    refuses_foreign_files(main, [*args, str(out)], out, "metrics.csv", capsys)
     before = tree(out)
     assert main([*args, str(tmp_path / "sizes"), "--seed", "1"]) == 0  # seed 1's file sizes
     gif, png = ((tmp_path / "sizes" / name).stat().st_size for name in ("episode.gif",
@@ -98,3 +100,37 @@ def test_run_writes_its_files_as_one_unit(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and str(out / "final.png") in lines[0], proc.stderr
     assert tree(out) == before
+
+
+def test_no_command_writes_in_a_symlinked_folder(tmp_path, capsys):
+    """Issue 19: ``--out LINK`` (a symlink to a folder) is refused before any work, even with
+    --force; the folder it points to stays empty."""
+    real = tmp_path / "real"
+    real.mkdir()
+    link = tmp_path / "link"
+    link.symlink_to(real, target_is_directory=True)
+    for argv in (["run", "--robots", "3", "--max-cycles", "2", "--no-progress"],
+                 ["evaluate", "--robots", "3", "--max-cycles", "2", "--episodes", "1",
+                  "--no-progress", "--force"]):
+        with pytest.raises(SystemExit) as err:
+            main([*argv, "--out", str(link)])
+        assert err.value.code == 2
+        assert "is a symlink: kilo-env never writes through one" in capsys.readouterr().err
+    assert list(real.iterdir()) == []
+
+
+def test_evaluate_refuses_a_summary_it_did_not_write_before_any_work(tmp_path, capsys):
+    out = tmp_path / "ev"
+    out.mkdir()
+    (out / "summary.json").write_text('{"mine": 1}')
+    argv = ["evaluate", "--robots", "3", "--max-cycles", "2", "--episodes", "1",
+            "--no-progress", "--out", str(out)]
+    with pytest.raises(SystemExit) as err:
+        main(argv)
+    assert err.value.code == 2
+    assert f"{out / 'summary.json'} exists and kilo-env did not write it" in (
+        capsys.readouterr().err)
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    assert main([*argv, "--force"]) == 0
+    assert json.loads((out / "summary.json").read_text()) != {"mine": 1}
+    assert main(argv) == 0  # now its own

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from kilo_env.atomic import RECORD_NAME
 from kilo_env.fields import LIGHT_MAX, Field, make_field
 from kilo_env.rendering import VIRIDIS_STOPS, HumanWindow, Renderer, colormap, save_animation
 
@@ -345,7 +346,7 @@ def test_save_gif_round_trip(tmp_path) -> None:
         assert im.size == (32, 24)
         assert im.info.get("loop") == 0
         assert im.info.get("duration") == 200
-    assert sorted(p.name for p in path.parent.iterdir()) == ["anim.gif"]
+    assert sorted(p.name for p in path.parent.iterdir() if p.name != RECORD_NAME) == ["anim.gif"]
 
 
 def test_save_png_is_last_frame(tmp_path) -> None:
@@ -354,7 +355,7 @@ def test_save_png_is_last_frame(tmp_path) -> None:
     with Image.open(path) as im:
         assert im.format == "PNG"
         assert np.array_equal(np.asarray(im.convert("RGB")), frames[-1])
-    assert [p.name for p in tmp_path.iterdir()] == ["last.PNG"]
+    assert [p.name for p in tmp_path.iterdir() if p.name != RECORD_NAME] == ["last.PNG"]
 
 
 def test_save_overwrites_atomically(tmp_path) -> None:
@@ -363,7 +364,7 @@ def test_save_overwrites_atomically(tmp_path) -> None:
     save_animation(_frames(4), path)
     with Image.open(path) as im:
         assert im.n_frames == 4
-    assert [p.name for p in tmp_path.iterdir()] == ["a.gif"]
+    assert [p.name for p in tmp_path.iterdir() if p.name != RECORD_NAME] == ["a.gif"]
 
 
 def test_save_failure_leaves_no_temp_file(tmp_path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -35,7 +35,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from kilo_env.atomic import atomic_path, atomic_write
+from kilo_env.atomic import atomic_path, atomic_write, unguarded
 from kilo_env.training.common import missing_module, notice
 
 if TYPE_CHECKING:
@@ -144,8 +144,9 @@ def write_checkpoint(run_dir: Path, model: PPO, normalize: VecNormalize | None, 
     steps = int(model.num_timesteps)
     state = CheckpointState(steps, stage, f"model_{steps:010d}.zip",
                             f"vecnormalize_{steps:010d}.pkl", float(wall_time_s))
-    save_model(model, normalize, ckpt / state.model, ckpt / state.vecnormalize)
-    write_json(ckpt / LATEST_FILE, asdict(state))
+    with unguarded():  # the run's own folder of checkpoints: a damaged one is replaced
+        save_model(model, normalize, ckpt / state.model, ckpt / state.vecnormalize)
+        write_json(ckpt / LATEST_FILE, asdict(state))
     if keep is not None:
         _prune(ckpt, {state.model, state.vecnormalize}, keep)
     return state

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from kilo_env.atomic import atomic_unit
+from kilo_env.atomic import add_force_argument, atomic_unit
 from kilo_env.checks import int_at_least, positive_int, seed_arg
 from kilo_env.config import FIELD_CHOICES
 from kilo_env.trust import add_trust_pickle_argument, apply_trust_pickle
@@ -60,6 +60,7 @@ def _add_run_flags(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
                         help="torch threads (default 1: fastest on 2 shared cores)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_trust_pickle_argument(parser)
+    add_force_argument(parser)
     return parser
 
 
@@ -264,6 +265,7 @@ def add_compare_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentP
     parser.add_argument("--out", type=Path, default=Path("out/compare"),
                         help="output folder (default out/compare)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    add_force_argument(parser)
     parser.add_argument("--suite", action="append", default=None, metavar="NAME",
                         help="score every policy on a named evaluation suite instead of "
                         "--field: paper, train or test (fixed fields, fixed seeds, the same "
@@ -377,6 +379,7 @@ def add_protocol_arguments(subparsers: Any) -> argparse.ArgumentParser:
                     help="paper, train or test (repeat or 'paper,test' for several; "
                     "default test)")
     add_trust_pickle_argument(ev)
+    add_force_argument(ev)
     ev.add_argument("--policy", action="append", default=None, metavar="NAME[:K=V,...]",
                     help="a scripted policy with its keywords, e.g. paper, paper:variant=text, "
                     "individual:t_sw=80 (repeatable; default paper and paper:variant=text)")

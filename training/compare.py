@@ -41,6 +41,9 @@ from kilo_env.baselines.experiments.suites import (
     write_suite_outputs,
 )
 
+COMPARE_FILES = ("compare.json", "compare.md", "error_curves.png")
+"""The files of a comparison (without ``--suite``) beside each policy's harness files."""
+
 COLUMNS = (
     ("accuracy_error_norm", "E_A info"),
     ("trueness_error_norm", "E_T info"),
@@ -124,13 +127,14 @@ def run_compare(entries: Sequence[Entry], env_kwargs: dict[str, Any], episodes: 
     with atomic_unit():  # every file of the comparison as one unit
         for name, result in results.items():
             write_results(result, out / _slug(name))
-        with atomic_write(out / "compare.json") as fh:
+        js, md, curves = COMPARE_FILES
+        with atomic_write(out / js) as fh:
             json.dump({"env": first.config, "episodes": episodes, "seed": seed,
                        "final": summaries}, fh, indent=2)
             fh.write("\n")
-        with atomic_write(out / "compare.md") as fh:
+        with atomic_write(out / md) as fh:
             fh.write(header + table + "\n")
-        plot_error_curves(results, out / "error_curves.png")
+        plot_error_curves(results, out / curves)
     return results
 
 

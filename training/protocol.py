@@ -488,20 +488,25 @@ def plot_protocol(result: ProtocolResult, path: str | os.PathLike) -> Path | Non
     return path
 
 
+def protocol_output_names(suite: str) -> tuple[str, str, str]:
+    """The files :func:`write_protocol_outputs` writes for ``suite``: ``.md``, ``.json``,
+    ``.png``."""
+    return tuple(f"protocol_{suite}.{ext}" for ext in ("md", "json", "png"))
+
+
 def write_protocol_outputs(result: ProtocolResult, out_dir: str | os.PathLike
                            ) -> tuple[Path, Path, Path | None]:
     """``OUT/protocol_SUITE.md``, ``.json`` (every per-episode score) and ``.png``, written
     as one unit (:func:`~kilo_env.atomic.atomic_unit`)."""
     out = Path(out_dir)
-    name = result.suite.name
-    md, js = out / f"protocol_{name}.md", out / f"protocol_{name}.json"
+    md, js, png_name = (out / n for n in protocol_output_names(result.suite.name))
     with atomic_unit():
         with atomic_write(js) as fh:
             json.dump(result.to_dict(), fh, indent=2)
             fh.write("\n")
         with atomic_write(md) as fh:
             fh.write(format_protocol_table(result) + "\n")
-        png = plot_protocol(result, out / f"protocol_{name}.png")
+        png = plot_protocol(result, png_name)
     return md, js, png
 
 

@@ -28,7 +28,13 @@ from typing import Any
 
 import numpy as np
 
-from kilo_env.atomic import atomic_unit, atomic_write, check_writable_dir
+from kilo_env.atomic import (
+    add_force_argument,
+    apply_force,
+    atomic_unit,
+    atomic_write,
+    check_writable_dir,
+)
 from kilo_env.baselines.experiments import studies as ex
 from kilo_env.baselines.experiments.sweep import (
     add_sweep_arguments,
@@ -133,6 +139,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                       help="a tiny run (seconds) that only checks the pipeline")
     parser.add_argument("--out", type=path_arg, default=Path("out/figures"),
                         help="output folder (default out/figures)")
+    add_force_argument(parser)
     parser.add_argument("--figures", type=_figures_arg, default=FIGURES,
                         help="comma-separated figures to make, e.g. 3,5 (default 3,4,5,6,7)")
     parser.add_argument("--seed", type=seed_arg, default=0,
@@ -282,7 +289,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     add_arguments(parser)
     args = parser.parse_args(argv)
     try:
-        return run(args)
+        with apply_force(args):
+            return run(args)
     except ValueError as err:
         parser.error(str(err))
     return 2  # pragma: no cover

@@ -171,12 +171,16 @@ def _evaluate_spec(policy: str, name: str, env_kwargs: dict[str, Any], episodes:
     return result
 
 
+RESULT_FILES = ("summary.json", "timeseries.csv")
+"""The files :func:`write_results` writes in its folder."""
+
+
 def write_results(result: Evaluation, out_dir: str | os.PathLike) -> tuple[Path, Path]:
     """``out_dir/summary.json`` and ``out_dir/timeseries.csv`` as one unit
     (:func:`~kilo_env.atomic.atomic_unit`): an error (a full disk) leaves the previous pair
     as it was, and the OSError names the file being written."""
     out = Path(out_dir)
-    summary_path, csv_path = out / "summary.json", out / "timeseries.csv"
+    summary_path, csv_path = (out / name for name in RESULT_FILES)
     keys = list(dict.fromkeys(k for row in result.timeseries for k in row))
     with atomic_unit():
         with atomic_write(csv_path, newline="") as fh:

@@ -285,7 +285,8 @@ def main(argv: list[str] | None = None) -> int:
     docs = Path(args[0])
     path = docs / "RESULTS.md"
     data = load(docs)
-    with atomic_write(path, "w") as fh:
+    # an update in place of a hand-written file's generated blocks, the rest kept: unguarded
+    with atomic_write(path, "w", guard=False) as fh:
         fh.write(update(path.read_text(), data))
     print(f"updated {path}")
     return 0

@@ -44,7 +44,13 @@ from typing import Any
 
 import numpy as np
 
-from kilo_env.atomic import atomic_path, atomic_unit, atomic_write
+from kilo_env.atomic import (
+    add_force_argument,
+    apply_force,
+    atomic_path,
+    atomic_unit,
+    atomic_write,
+)
 
 __all__ = ["CONDITIONS", "RADIO_COLUMNS", "RADIO_CONDITIONS", "Condition",
            "argos_channel_in_start_patch", "run_radio_study",
@@ -343,10 +349,12 @@ def _main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--disperse-s", type=int, default=300)
     parser.add_argument("--full-s", type=int, default=1000)
     parser.add_argument("--out", default="out/radio")
+    add_force_argument(parser)
     args = parser.parse_args(argv)
     rows = run_radio_study(runs=args.runs, seed=args.seed, workers=args.workers,
                            disperse_s=args.disperse_s, full_s=args.full_s)
-    paths = write_radio_study(rows, args.out)
+    with apply_force(args):
+        paths = write_radio_study(rows, args.out)
     print(f"| radio | {' | '.join(RADIO_COLUMNS)} |")
     print("|---" * (len(RADIO_COLUMNS) + 1) + "|")
     for r in rows:

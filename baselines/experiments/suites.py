@@ -502,12 +502,16 @@ def plot_suite(results: dict[str, SuiteResult], path: str | os.PathLike) -> Path
     return path
 
 
+def suite_output_names(name: str) -> tuple[str, str]:
+    """The files :func:`write_suite_outputs` writes for suite ``name``."""
+    return f"suite_{name}.json", f"suite_{name}.png"
+
+
 def write_suite_outputs(results: dict[str, SuiteResult], out_dir: str | os.PathLike
                         ) -> tuple[Path, Path | None]:
     """``out_dir/suite_NAME.json`` and ``out_dir/suite_NAME.png``, as one unit
     (:func:`~kilo_env.atomic.atomic_unit`)."""
-    name = next(iter(results.values())).suite.name
+    js, png = suite_output_names(next(iter(results.values())).suite.name)
     out = Path(out_dir)
     with atomic_unit():
-        return (write_suite_json(results, out / f"suite_{name}.json"),
-                plot_suite(results, out / f"suite_{name}.png"))
+        return write_suite_json(results, out / js), plot_suite(results, out / png)

@@ -549,7 +549,7 @@ class _Cache:
         self.root.mkdir(parents=True, exist_ok=True)
         path = self._path(task)
         try:
-            with atomic_write(path) as fh:
+            with atomic_write(path, guard=False) as fh:  # the cache's own entries
                 json.dump({"task": encode(task), "result": encode(result)}, fh)
         except OSError as err:
             if err.filename is not None:

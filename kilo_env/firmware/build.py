@@ -331,7 +331,7 @@ def write_replay_file(path: str | Path, q: np.ndarray, u: np.ndarray) -> None:
         raise ValueError(f"draws must be (T, N, 3) = {(t, n, 3)}, got {u.shape}")
     rows = np.concatenate([q.astype("<i2").view("<u2"), u.astype("<u2")], axis=2)
     header = b"KER1" + np.array([n, t & 0xFFFF, t >> 16, d], dtype="<u2").tobytes()
-    with atomic_write(path, "wb") as fh:
+    with atomic_write(path, "wb", guard=False) as fh:  # scratch input of a replay
         fh.write(header + rows.astype("<u2").tobytes())
 
 
@@ -397,7 +397,7 @@ def write_replay_data(project: str | Path, q: np.ndarray, u: np.ndarray) -> None
             "#include <avr/pgmspace.h>\n"
             f"#define KE_REPLAY_STEPS {t}\n#define KE_REPLAY_ROBOTS {n}\n"
             + arr("int16_t", "ke_replay_obs", q) + arr("uint16_t", "ke_replay_u", u))
-    with atomic_write(Path(project) / "replay_data.h") as fh:
+    with atomic_write(Path(project) / "replay_data.h", guard=False) as fh:  # a build input
         fh.write(text)
 
 

@@ -12,6 +12,7 @@ pytest.importorskip("matplotlib")
 
 from PIL import Image  # noqa: E402
 
+from kilo_env.atomic import RECORD_NAME  # noqa: E402
 from kilo_env.baselines.experiments import figures  # noqa: E402
 
 FILES = {
@@ -46,7 +47,7 @@ def smoke_dir(tmp_path_factory):
 
 
 def test_smoke_run_writes_every_csv_and_png(smoke_dir):
-    names = sorted(p.name for p in smoke_dir.iterdir())
+    names = sorted(p.name for p in smoke_dir.iterdir() if p.name != RECORD_NAME)
     expected = sorted([f for files in FILES.values() for f in files] + ["summary.json"])
     assert names == expected, "unexpected or leftover (temporary) files"
     for name in names:
@@ -108,7 +109,8 @@ def test_files_are_written_atomically(tmp_path, monkeypatch):
     assert png.read_bytes() == before
     # the finished episodes stay cached (for a resumed run), nothing else is left behind
     assert (tmp_path / ".episodes").is_dir()
-    assert sorted(p.name for p in tmp_path.iterdir() if p.name != ".episodes") == sorted(
+    assert sorted(p.name for p in tmp_path.iterdir()
+                  if p.name not in (".episodes", RECORD_NAME)) == sorted(
         FILES[3] + ["summary.json"])
 
 
@@ -117,7 +119,8 @@ def test_figure_selection_and_seeding(tmp_path):
     for out, seed in ((a, 1), (b, 1), (c, 2)):
         assert _run(["--smoke", "--figures", "3", "--seed", str(seed), "--out", str(out),
                      "--no-progress"]) == 0
-    assert sorted(p.name for p in a.iterdir()) == sorted(FILES[3] + ["summary.json"])
+    assert sorted(p.name for p in a.iterdir() if p.name != RECORD_NAME) == sorted(
+        FILES[3] + ["summary.json"])
     data = [(d / "fig3_dispersion.csv").read_text() for d in (a, b, c)]
     assert data[0] == data[1], "same seed, different data"
     assert data[0] != data[2], "different seeds, same data"

@@ -7,7 +7,7 @@ import json
 
 import pytest
 
-from kilo_env.atomic import atomic_write
+from kilo_env.atomic import RECORD_NAME, atomic_write
 from kilo_env.baselines import make_policy
 from kilo_env.baselines.experiments.harness import episode_seed, evaluate, summarise, write_results
 from kilo_env.cli import main
@@ -44,18 +44,19 @@ def test_summary_statistics_and_files(tmp_path):
         rows = list(csv.DictReader(fh))
     assert len(rows) == 3 * (ENV["max_cycles"] + 1)
     assert {r["episode"] for r in rows} == {"0", "1", "2"}
-    assert sorted(p.name for p in (tmp_path / "r").iterdir()) == ["summary.json",
-                                                                 "timeseries.csv"]
+    assert sorted(p.name for p in (tmp_path / "r").iterdir() if p.name != RECORD_NAME) == [
+        "summary.json", "timeseries.csv"]
 
 
 def test_atomic_write_leaves_nothing_on_failure(tmp_path):
     target = tmp_path / "x.json"
-    target.write_text("old")
+    with atomic_write(target) as fh:  # a file kilo-env wrote
+        fh.write("old")
     with pytest.raises(RuntimeError), atomic_write(target) as fh:
         fh.write("half")
         raise RuntimeError("boom")
     assert target.read_text() == "old"
-    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+    assert [p.name for p in tmp_path.iterdir() if p.name != RECORD_NAME] == ["x.json"]
 
 
 def test_bad_arguments():

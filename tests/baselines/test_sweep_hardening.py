@@ -15,7 +15,13 @@ import warnings
 import numpy as np
 import pytest
 
-from kilo_env.atomic import atomic_path, atomic_write, check_writable_dir, check_writable_file
+from kilo_env.atomic import (
+    RECORD_NAME,
+    atomic_path,
+    atomic_write,
+    check_writable_dir,
+    check_writable_file,
+)
 from kilo_env.baselines.experiments import studies as ex
 from kilo_env.baselines.experiments.sweep import (
     CACHE_DIR_NAME,
@@ -256,12 +262,13 @@ def test_cache_file_names():
 
 def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(tmp_path):
     path = tmp_path / "summary.json"
-    path.write_text("old")
+    with atomic_write(path) as fh:  # a file kilo-env wrote
+        fh.write("old")
     with pytest.raises(RuntimeError), atomic_write(path) as fh:
         fh.write("half of the new")
         raise RuntimeError("killed mid-write")
     assert path.read_text() == "old"
-    assert [p.name for p in tmp_path.iterdir()] == ["summary.json"]
+    assert [p.name for p in tmp_path.iterdir() if p.name != RECORD_NAME] == ["summary.json"]
 
 
 def test_atomic_files_get_the_umask_permissions_and_utf8(tmp_path):

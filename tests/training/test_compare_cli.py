@@ -62,21 +62,19 @@ def test_compare_two_runs_of_the_same_name_get_two_rows(tmp_path):
         ppo_labels([str(a), str(tmp_path / "a" / ".." / "a" / "run")])
 
 
-def test_compare_writes_its_files_as_one_unit(tmp_path):
-    """Issue 19: a symlinked output is replaced, not written through; a full disk (a
-    file-size limit) while ``compare --seed 1`` writes error_curves.png over seed 0's
-    results: one line naming the file, and every file of seed 0 (the per-policy folders,
-    compare.json and .md, written before the plot) as it was."""
+def test_compare_writes_its_files_as_one_unit(tmp_path, capsys):
+    """Issue 19: a file kilo-env did not write is refused unless --force, never written
+    through; a full disk (a file-size limit) while ``compare --seed 1`` writes
+    error_curves.png over seed 0's results: one line naming the file, and every file of seed
+    0 (the per-policy folders, compare.json and .md, written before the plot) as it was."""
     from kilo_env.cli import main
-    from tests.outputs import main_with_file_size_limit, not_written_through, plant_symlink, tree
+    from tests.outputs import main_with_file_size_limit, refuses_foreign_files, tree
 
     out = tmp_path / "cmp"
     out.mkdir()
-    victim = plant_symlink(out, "compare.md")
     args = ["compare", "--robots", "5", "--max-cycles", "10", "--episodes", "1",
             "--no-progress", "--out", str(out)]
-    assert main(args) == 0
-    assert not_written_through(out, "compare.md", victim)
+    refuses_foreign_files(main, args, out, "compare.md", capsys)
     before = tree(out)
     limit = (out / "error_curves.png").stat().st_size // 2
     assert max(len(v) for k, v in before.items() if k != "error_curves.png") < limit

@@ -133,22 +133,20 @@ def test_protocol_evaluate_end_to_end(seed_runs, tmp_path, capsys):
     assert not list(out.glob(".*tmp*"))
 
 
-def test_protocol_evaluate_writes_its_files_as_one_unit(tmp_path):
-    """Issue 19: a symlinked output is replaced, not written through; a full disk (a
-    file-size limit) while ``protocol evaluate --seed 1`` writes the plot over seed 0's
-    results: one line naming the file, and seed 0's table and JSON (written before the plot)
-    as they were."""
-    from tests.outputs import main_with_file_size_limit, not_written_through, plant_symlink, tree
+def test_protocol_evaluate_writes_its_files_as_one_unit(tmp_path, capsys):
+    """Issue 19: a file kilo-env did not write is refused unless --force, never written
+    through; a full disk (a file-size limit) while ``protocol evaluate --seed 1`` writes the
+    plot over seed 0's results: one line naming the file, and seed 0's table and JSON
+    (written before the plot) as they were."""
+    from tests.outputs import main_with_file_size_limit, refuses_foreign_files, tree
 
     out = tmp_path / "protocol"
     out.mkdir()
-    victim = plant_symlink(out, "protocol_paper.json")
     args = ["protocol", "evaluate", "--suite", "paper", "--fields", "radial", "--policy",
             "paper", "--policy", "random", "--episodes", "5", "--max-cycles", "10",
             "--robots", "5", "--workers", "1", "--reps", "100", "--no-progress", "--out",
             str(out)]
-    assert main(args) == 0
-    assert not_written_through(out, "protocol_paper.json", victim)
+    refuses_foreign_files(main, args, out, "protocol_paper.json", capsys)
     before = tree(out)
     png = out / "protocol_paper.png"
     limit = png.stat().st_size // 2
