@@ -117,7 +117,13 @@ def atomic_unit() -> Iterator[None]:
     file goes to its temporary sibling, and all are renamed into place (in the order they
     were completed) only when the whole block succeeded. On any error or interrupt every
     temporary file is deleted and the earlier files are all as they were; an OSError names
-    the file. A unit inside a unit joins the outer one."""
+    the file. A unit inside a unit joins the outer one.
+
+    The renames themselves are journaled: before the first, every folder of the unit gets a
+    journal (:data:`JOURNAL_PREFIX`) listing them all; it is removed after the last. A process
+    killed between the two leaves the journal and the unrenamed temporary files; the next
+    unit or :func:`check_writable_dir` in that folder finishes those renames
+    (:func:`recover_units`), so a reader never keeps a mix of old and new files."""
     if _UNIT.get() is not None:
         yield
         return
@@ -135,6 +141,8 @@ def atomic_unit() -> Iterator[None]:
         raise
     finally:
         _UNIT.reset(token)
+    folders = list(dict.fromkeys(path.parent for _, path, _ in pending))
+    journals = _write_journals(folders, pending) if len(pending) > 1 else []
     done = 0
     try:
         for tmp, path, _ in pending:
@@ -146,8 +154,98 @@ def atomic_unit() -> Iterator[None]:
         raise
     finally:
         _record({path: digest for _, path, digest in pending[:done]})
-    for folder in dict.fromkeys(path.parent for _, path, _ in pending):
-        fsync_path(folder)
+        for folder in folders:
+            fsync_path(folder)
+        for journal in journals:
+            journal.unlink(missing_ok=True)
+
+
+JOURNAL_PREFIX = ".kilo-env-unit."
+JOURNAL_FORMAT = "kilo-env-unit"
+
+
+def _write_journals(folders: list[Path], pending: list[_Pending]) -> list[Path]:
+    """One journal per folder of the unit, each listing every rename, on disk before any."""
+    for folder in folders:
+        recover_units(folder)
+    text = json.dumps({"format": JOURNAL_FORMAT, "pid": os.getpid(), "host": os.uname().nodename
+                       if hasattr(os, "uname") else "", "renames": [
+                           [str(tmp.absolute()), str(path.absolute()), digest]
+                           for tmp, path, digest in pending]})
+    journals = []
+    try:
+        for folder in folders:
+            fd, name = tempfile.mkstemp(dir=folder, prefix=JOURNAL_PREFIX, suffix=".json")
+            journals.append(Path(name))
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(text)
+                fh.flush()
+                os.fsync(fh.fileno())
+            fsync_path(folder)
+    except BaseException:
+        for journal in journals:
+            journal.unlink(missing_ok=True)
+        for tmp, _, _ in pending:
+            tmp.unlink(missing_ok=True)
+        raise
+    return journals
+
+
+def recover_units(folder: str | os.PathLike) -> int:
+    """Finish the renames of every unit whose writer died mid-way (its journal in ``folder``,
+    its process gone): each listed temporary file still there is renamed into place and
+    entered in the record, then the unit's journals are removed. Returns the files renamed."""
+    folder = Path(folder)
+    try:
+        entries = [p for p in folder.iterdir() if p.name.startswith(JOURNAL_PREFIX)
+                   and p.suffix == ".json" and p.is_file() and not p.is_symlink()]
+    except OSError:
+        return 0
+    host = os.uname().nodename if hasattr(os, "uname") else ""
+    renamed = 0
+    for journal in entries:
+        try:
+            data = json.loads(journal.read_text(encoding="utf-8"))
+            pid, renames = int(data["pid"]), data["renames"]
+            ok = data.get("format") == JOURNAL_FORMAT and isinstance(renames, list)
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+        if not ok or data.get("host") != host or _alive(pid):
+            continue  # another machine's, or a writer still renaming
+        done: dict[Path, str | None] = {}
+        for item in renames:
+            try:
+                tmp, path, digest = Path(item[0]), Path(item[1]), item[2]
+            except (IndexError, TypeError):
+                continue
+            if not isinstance(digest, str):
+                digest = None
+            if tmp.name.startswith(".") and tmp.parent == path.parent and tmp.is_file():
+                os.replace(tmp, path)
+                done[path] = digest
+                renamed += 1
+            elif digest is not None and path.is_file() and _sha256(path) == digest:
+                done[path] = digest  # renamed before the writer died, not yet recorded
+        _record(done)
+        for other in {Path(item[1]).parent for item in renames if len(item) > 1}:
+            for j in other.glob(f"{JOURNAL_PREFIX}*.json"):
+                if j.read_bytes() == journal.read_bytes() and j != journal:
+                    j.unlink(missing_ok=True)
+        journal.unlink(missing_ok=True)
+    return renamed
+
+
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (or cannot be told apart from one that does)."""
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True
+    return True
 
 
 def _check_replaceable(path: Path, guard: bool = True) -> None:
@@ -366,6 +464,8 @@ def check_writable_dir(path: str | os.PathLike, what: str = "--out",
         raise ValueError(f"{what} {path} is a symlink: kilo-env never writes through one; "
                          f"give the folder itself ({path.resolve()})")
     _check_dir(path, what, path)
+    if path.is_dir():
+        recover_units(path)
     for name in names:
         _check_not_foreign(path / name, what)
     return path

@@ -165,3 +165,42 @@ def test_a_unit_inside_a_unit_joins_it(tmp_path):
             fh.write("x")
         raise RuntimeError("later")
     assert not a.exists() and list(tmp_path.iterdir()) == []
+
+
+KILLED_MID_RENAMES = """
+import os, signal, sys
+from pathlib import Path
+import kilo_env.atomic as atomic
+from kilo_env.atomic import atomic_unit, atomic_write
+out = Path(sys.argv[1])
+real, calls = os.replace, []
+def replace(src, dst):
+    if str(dst).endswith((".json", ".csv", ".png")) and Path(dst).parent in (out, out / "sub"):
+        calls.append(dst)
+        if len(calls) == 2:
+            os.kill(os.getpid(), signal.SIGKILL)  # between the unit's first and second rename
+    return real(src, dst)
+atomic.os.replace = replace
+with atomic_unit():
+    for name in ("a.json", "b.csv", "sub/c.png"):
+        with atomic_write(out / name) as fh:
+            fh.write("new " + name)
+"""
+
+
+def test_a_writer_killed_between_renames_is_finished_by_the_next_command(tmp_path):
+    out = tmp_path / "out"
+    with atomic_unit():
+        for name in ("a.json", "b.csv", "sub/c.png"):
+            write(out / name, "old " + name)
+    proc = subprocess.run([sys.executable, "-c", KILLED_MID_RENAMES, str(out)])
+    assert proc.returncode == -9
+    assert (out / "a.json").read_text() == "new a.json"  # renamed before the kill
+    assert (out / "b.csv").read_text() == "old b.csv"  # not yet: a mix, for now
+    journals = sorted(p.name for p in out.rglob(".kilo-env-unit.*.json"))
+    assert len(journals) == 2  # out/ and out/sub/
+    check_writable_dir(out)  # what every command does before its work
+    assert [(out / n).read_text() for n in ("a.json", "b.csv", "sub/c.png")] == [
+        "new a.json", "new b.csv", "new sub/c.png"]
+    assert not list(out.rglob(".kilo-env-unit.*")) and not list(out.rglob("*.tmp*"))
+    assert all(written_by_kilo_env(out / n) for n in ("a.json", "b.csv", "sub/c.png"))
