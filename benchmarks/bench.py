@@ -23,8 +23,10 @@ metrics      ``env.metrics()`` (``kilo_env.measure.swarm_metrics``: errors, cove
              <= 10 s and peak memory < 4 GiB at 1,000,000)
 coldstart    a first run in a fresh process with an empty numba cache (``NUMBA_CACHE_DIR`` a
              new directory): ``import kilo_env``, then the first ``reset`` + ``step`` of the
-             default ParallelEnv (compiling the kernels it uses); then the same again with
-             that cache filled (warm) (target: <= 15 s cold)
+             default ParallelEnv, in the default ``auto`` mode (numpy while a background
+             process compiles; ``--backend numba``: compiling in the process); then, once the
+             background compile is done (its time reported), the same with that cache filled
+             (warm) (target: <= 15 s cold)
 torchrl      the native TorchRL env ``KiloTorchRLEnv``, 64 swarms x 40 robots, whole episodes
              from reset through ``step_and_maybe_reset`` (a collector's loop) -- against
              ``KiloVecEnv`` (the same episodes) and TorchRL's ``PettingZooWrapper`` route (the
@@ -508,44 +510,74 @@ env.reset(seed=0)
 env.step({a: env.action_space(a).sample() for a in env.agents})
 t2 = time.perf_counter()
 ru = resource.getrusage(resource.RUSAGE_SELF)
+from kilo_env import backend
 print(json.dumps({"import_s": t1 - t0, "first_step_s": t2 - t1,
-                  "cpu_s": ru.ru_utime + ru.ru_stime}))
+                  "cpu_s": ru.ru_utime + ru.ru_stime, "backend": backend.get_backend()}))
 """
 
 
-def _coldstart_run(cache_dir: str) -> dict[str, Any]:
-    """One fresh process of :data:`_COLDSTART_CHILD` with ``NUMBA_CACHE_DIR=cache_dir``."""
+def _coldstart_run(cache_dir: str, mode: str) -> dict[str, Any]:
+    """One fresh process of :data:`_COLDSTART_CHILD` with ``NUMBA_CACHE_DIR=cache_dir`` and
+    ``KILO_ENV_BACKEND=mode``."""
     import subprocess
+
+    from kilo_env import backend as kb
 
     env = {k: v for k, v in os.environ.items() if k != "PYTEST_CURRENT_TEST"}
     env["NUMBA_CACHE_DIR"] = cache_dir
+    env[kb.ENV_VAR] = mode
     w0 = time.perf_counter()
     proc = subprocess.run([sys.executable, "-c", _COLDSTART_CHILD], env=env, check=True,
                           capture_output=True, text=True)
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     res["wall_s"] = time.perf_counter() - w0  # with the interpreter's own start
-    res["notice"] = "compiling" in proc.stderr
+    res["notice"] = "compiling" in proc.stderr or "compiles" in proc.stderr
     return res
 
 
-def bench_coldstart(reps: int = 1) -> dict[str, Any]:
+def _wait_for_warmup(cache_dir: str, timeout_s: float = 3600.0) -> dict[str, Any] | None:
+    """The stamp :mod:`kilo_env.warmup` writes in ``cache_dir`` once the background compile
+    is done (its wall and CPU seconds), waiting for it; None when no warm-up runs."""
+    from kilo_env import backend as kb
+
+    stamp = Path(cache_dir) / kb.STAMP_NAME
+    lock = Path(cache_dir) / kb.WARMUP_LOCK
+    t0 = time.perf_counter()
+    while time.perf_counter() - t0 < timeout_s:
+        if stamp.is_file():
+            try:
+                return json.loads(stamp.read_text())
+            except ValueError:
+                pass  # being written
+        elif not lock.exists() and time.perf_counter() - t0 > 30.0:
+            return None  # no warm-up started, or it failed
+        time.sleep(0.5)
+    return None
+
+
+def bench_coldstart(reps: int = 1, mode: str = "auto") -> dict[str, Any]:
     """Import and first ``reset`` + ``step`` in fresh processes: ``reps`` times with an empty
-    numba cache (cold; the median is reported), then once with the cache the last one
-    filled (warm)."""
+    numba cache (cold; the median is reported), then once with the cache filled (warm).
+    ``mode`` is the children's ``KILO_ENV_BACKEND``: ``auto`` (the default a user gets: a
+    cold process runs numpy while a background process compiles; the warm run waits for it
+    and ``warmup`` gives its time) or ``numba`` (the process compiles what it uses)."""
     import tempfile
 
-    out: dict[str, Any] = {"load_before": _load()}
+    out: dict[str, Any] = {"load_before": _load(), "mode": mode}
     colds = []
     with tempfile.TemporaryDirectory(prefix="kilo_env_cold_") as root:
         for r in range(reps):
             cache = os.path.join(root, str(r))
             os.mkdir(cache)
-            colds.append(_coldstart_run(cache))
-        out["warm"] = _coldstart_run(cache)
+            colds.append(_coldstart_run(cache, mode))
+            if mode == "auto":
+                out.setdefault("warmups", []).append(_wait_for_warmup(cache))
+        out["warm"] = _coldstart_run(cache, mode)
     out["cold_runs"] = colds
     out["cold"] = {k: statistics.median(c[k] for c in colds)
                    for k in ("import_s", "first_step_s", "cpu_s", "wall_s")}
     out["cold"]["notice"] = all(c["notice"] for c in colds)
+    out["cold"]["backend"] = "/".join(sorted({c["backend"] for c in colds}))
     out["load_after"] = _load()
     return out
 
@@ -882,10 +914,15 @@ def print_report(res: dict[str, Any], file=sys.stdout) -> None:
         r = res["coldstart"]
         for name in ("cold", "warm"):
             c = r[name]
-            print(f"  coldstart, {name} cache: import {c['import_s']:.2f} s, first reset + step "
-                  f"{c['first_step_s']:.2f} s (process cpu {c['cpu_s']:.2f} s, wall with the "
+            print(f"  coldstart ({r.get('mode', 'numba')}), {name} cache: import "
+                  f"{c['import_s']:.2f} s, first reset + step {c['first_step_s']:.2f} s on "
+                  f"{c.get('backend', 'numba')} (process cpu {c['cpu_s']:.2f} s, wall with the "
                   f"interpreter's start {c['wall_s']:.2f} s)"
                   + (f", median of {len(r['cold_runs'])}" if name == "cold" else ""), file=file)
+        for w in r.get("warmups") or []:
+            print("  coldstart: the background compile " + (
+                f"took {w['wall_s']:.1f} s ({w['cpu_s']:.1f} s of CPU)" if w else
+                "did not finish"), file=file)
     for case in (res.get("moving") or {}).get("cases", []):
         print(f"  moving {case['swarms']}x{case['robots']} ({case['steps']} steps x "
               f"{case['reps']} reps, interleaved): radial {1e3 * case['radial_step_s']:.3f} ms, "
@@ -952,7 +989,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", metavar="PATH", help="write all results as JSON")
     parser.add_argument("--plot", metavar="PATH", help="write the scaling plot (PNG)")
     parser.add_argument("--backend", choices=("numpy", "numba"),
-                        help="the kilo_env backend (default: KILO_ENV_BACKEND or numba)")
+                        help="the kilo_env backend (default: numba, unless KILO_ENV_BACKEND "
+                        "names one)")
     parser.add_argument("--training-rollouts", type=int, default=3,
                         help="PPO rollouts of the training row")
     parser.add_argument("--coldstart-reps", type=int, default=1,
@@ -969,6 +1007,8 @@ def run(args: argparse.Namespace) -> int:
     if args.backend:
         kb.set_backend(args.backend)
         os.environ[kb.ENV_VAR] = args.backend  # the subprocess of the big row
+    else:
+        kb.prefer_compiled()  # the rates are the compiled kernels'; the coldstart row unsets it
     reps = max(1, int(args.reps))
     scale = 0.2 if args.quick else 1.0
     res: dict[str, Any] = {"machine": machine()}
@@ -991,7 +1031,8 @@ def run(args: argparse.Namespace) -> int:
         sizes = METRICS_N + ((METRICS_BIG_N,) if getattr(args, "metrics_1m", False) else ())
         res["metrics"] = bench_metrics(reps, sizes)
     if "coldstart" in args.rows:
-        res["coldstart"] = bench_coldstart(max(1, int(args.coldstart_reps)))
+        res["coldstart"] = bench_coldstart(max(1, int(args.coldstart_reps)),
+                                           args.backend or "auto")
     if "torchrl" in args.rows:
         try:
             res["torchrl"] = bench_torchrl(reps, peers, length=240 if args.quick else 1200)

@@ -1,7 +1,7 @@
 """The backend switch: which implementation (``numpy`` or ``numba``) runs, on how many threads.
 
 Owns: the backend choice (``KILO_ENV_BACKEND``: ``numpy``, ``numba`` or ``auto``, default
-``auto`` = numba if it imports; :func:`get_backend` / :func:`set_backend` / :func:`use_backend`),
+``auto``; :func:`get_backend` / :func:`set_backend` / :func:`use_backend`),
 the thread count of the parallel kernels (``KILO_ENV_THREADS``, default 1, ``auto``: the CPUs;
 :func:`get_threads` / :func:`set_threads`), the ``njit`` / ``prange`` stand-ins used when numba
 is missing, and :func:`chunk_bounds` (how a batch of swarms is split over threads).
@@ -11,11 +11,23 @@ Every stage module (:mod:`kilo_env.pairs`, :mod:`kilo_env.contacts`, :mod:`kilo_
 reference and its numba kernel side by side; the kernels repeat the reference operation for
 operation, so both backends give the same trajectories (bit for bit where the compiled math
 library matches numpy's, as on the machines tested). Results never depend on the threads.
+
+``auto`` is the quick first run: numba where its compiled kernels are already cached on this
+machine (:func:`kernels_cached`); on a machine where they are not, a process runs the numpy
+backend (a few times slower per step, nothing to compile: its first step comes in about a
+second) while one background process (:mod:`kilo_env.warmup`) compiles the kernels into
+numba's cache, so later processes start compiled. A process keeps the backend it started
+with. Long commands (training, suites) call :func:`prefer_compiled`: they compile in-process
+at once, which pays within a minute of stepping.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
+import platform
+import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -83,33 +95,144 @@ except ImportError:  # pragma: no cover
 
 _COMPILE_NOTICE = ("kilo_env: compiling the simulation's kernels (first run on this "
                    "machine, about 40 s of CPU; cached for later runs)")
+_WARMUP_NOTICE = ("kilo_env: first run on this machine: this process runs the numpy backend "
+                  "(same results, slower per step) while a background process compiles the "
+                  "numba kernels for later runs (about 40 s of CPU; KILO_ENV_BACKEND=numba "
+                  "compiles them here instead)")
 _noticed = False
+_warmup_started = False
+STAMP_NAME = "kilo_env-kernels.json"
+"""Written beside numba's cache once :mod:`kilo_env.warmup` has compiled the kernels."""
+WARMUP_LOCK = "kilo_env-kernels.lock"
+"""Held (pid inside) by the one warm-up process running for a cache."""
+
+
+def _cache_roots() -> list[Path]:
+    """Where numba keeps kilo_env's cache: ``NUMBA_CACHE_DIR``, else the package's
+    ``__pycache__`` folders, and (a package numba cannot write to, as a read-only
+    site-packages) numba's user-wide cache directory."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return [Path(os.environ["NUMBA_CACHE_DIR"])]
+    package = Path(__file__).resolve().parent
+    roots = [package]
+    if not os.access(package, os.W_OK):  # numba then caches under the user's cache dir
+        from numba.misc.appdirs import AppDirs
+
+        roots.append(Path(AppDirs(appname="numba", appauthor=False).user_cache_dir))
+    return roots
+
+
+def stamp_dir() -> Path:
+    """The folder of :data:`STAMP_NAME` and :data:`WARMUP_LOCK`: ``NUMBA_CACHE_DIR``, else
+    the package's ``__pycache__`` (where numba writes), else numba's user cache directory."""
+    roots = _cache_roots()
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return roots[0]
+    return roots[0] / "__pycache__" if len(roots) == 1 else roots[-1] / "kilo_env"
+
+
+_key: str | None = None
+
+
+def kernels_key() -> str:
+    """What the cached kernels depend on: the package's sources (path, size, mtime, as numba
+    checks them), numba, Python and the machine."""
+    global _key
+    if _key is None:
+        package = Path(__file__).resolve().parent
+        h = hashlib.sha256()
+        for path in sorted(package.rglob("*.py")):
+            st = path.stat()
+            h.update(f"{path.relative_to(package)}:{st.st_size}:{st.st_mtime_ns};".encode())
+        h.update(f"{NUMBA_VERSION}|{sys.version}|{platform.machine()}".encode())
+        _key = h.hexdigest()
+    return _key
+
+
+def kernels_cached() -> bool:
+    """Whether :mod:`kilo_env.warmup` has compiled this code's kernels into numba's cache."""
+    if not HAVE_NUMBA:
+        return False
+    try:
+        data = json.loads((stamp_dir() / STAMP_NAME).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(data, dict) and data.get("key") == kernels_key()
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OSError):
+        return True
+    return True
+
+
+def warmup_running() -> bool:
+    """Whether a warm-up process holds :data:`WARMUP_LOCK` (and is alive)."""
+    try:
+        pid = int((stamp_dir() / WARMUP_LOCK).read_text().strip() or "0")
+    except (OSError, ValueError):
+        return False
+    return pid > 0 and _pid_alive(pid)
+
+
+def start_warmup() -> bool:
+    """Start :mod:`kilo_env.warmup` in the background, detached and at low priority, unless
+    one runs already (for this cache) or this process started one; True if started."""
+    global _warmup_started
+    if _warmup_started or not HAVE_NUMBA or warmup_running():
+        return False
+    _warmup_started = True
+    env = dict(os.environ)
+    env.pop("PYTEST_CURRENT_TEST", None)
+    env[ENV_VAR] = "numba"
+    try:
+        folder = stamp_dir()
+        folder.mkdir(parents=True, exist_ok=True)
+        log = open(folder / "kilo_env-kernels.log", "wb")  # noqa: SIM115 - the child's
+    except OSError:
+        return False
+    with log:
+        subprocess.Popen([sys.executable, "-m", "kilo_env.warmup"], env=env,
+                         stdin=subprocess.DEVNULL, stdout=log, stderr=log,
+                         start_new_session=True, close_fds=True)
+    return True
 
 
 def compile_notice(stream: Any = None) -> bool:
     """Print one line (to stderr) the first time in a process the numba backend is used while
     kilo_env's kernel cache is empty, so a first run does not look hung; True if printed.
-    The cache is where numba keeps it: ``NUMBA_CACHE_DIR``, the package's ``__pycache__``,
-    or (a package numba cannot write to, as a read-only site-packages) numba's user-wide cache
-    directory. Silent while pytest runs a test (``PYTEST_CURRENT_TEST``), where tests assert
-    on stderr, unless ``stream`` is given."""
+    The cache is where numba keeps it (:func:`_cache_roots`). Silent while pytest runs a test
+    (``PYTEST_CURRENT_TEST``), where tests assert on stderr, unless ``stream`` is given."""
     global _noticed
     if _noticed or not HAVE_NUMBA or (stream is None and "PYTEST_CURRENT_TEST" in os.environ):
         return False
     _noticed = True
-    package = Path(__file__).resolve().parent
-    if os.environ.get("NUMBA_CACHE_DIR"):
-        roots = [Path(os.environ["NUMBA_CACHE_DIR"])]
-    else:
-        roots = [package]
-        if not os.access(package, os.W_OK):  # numba then caches under the user's cache dir
-            from numba.misc.appdirs import AppDirs
-
-            roots.append(Path(AppDirs(appname="numba", appauthor=False).user_cache_dir))
-    if any(any(root.rglob("*.nbi")) for root in roots if root.is_dir()):
+    if kernels_cached() or any(any(root.rglob("*.nbi")) for root in _cache_roots()
+                               if root.is_dir()):
         return False
     print(_COMPILE_NOTICE, file=stream or sys.stderr, flush=True)
     return True
+
+
+def prepare(backend: str, stream: Any = None) -> None:
+    """Called when a simulation is built on ``backend``: the compile notice (numba), or, in
+    ``auto`` mode on a machine without the compiled kernels, the background warm-up and its
+    one-line notice (silent under pytest unless ``stream`` is given)."""
+    global _noticed
+    if backend == "numba":
+        compile_notice(stream)
+        return
+    if not (_auto and HAVE_NUMBA) or kernels_cached():
+        return
+    start_warmup()
+    quiet = stream is None and "PYTEST_CURRENT_TEST" in os.environ
+    if not _noticed and not quiet:
+        _noticed = True
+        print(_WARMUP_NOTICE, file=stream or sys.stderr, flush=True)
 
 
 def _check(name: str) -> str:
@@ -121,15 +244,23 @@ def _check(name: str) -> str:
     return name
 
 
+def _auto_from_env() -> bool:
+    """Whether :data:`ENV_VAR` asks for ``auto`` (unset, empty or ``auto``)."""
+    return os.environ.get(ENV_VAR, "").strip().lower() in ("", "auto")
+
+
 def _backend_from_env() -> str:
+    """The backend :data:`ENV_VAR` names; ``auto``: numba where its kernels are cached
+    (:func:`kernels_cached`), else numpy (module docstring)."""
     raw = os.environ.get(ENV_VAR, "").strip().lower()
     if raw in ("", "auto"):
-        return "numba" if HAVE_NUMBA else "numpy"
+        return "numba" if HAVE_NUMBA and kernels_cached() else "numpy"
     if raw not in BACKENDS:
         raise ValueError(f"{ENV_VAR} must be one of numpy, numba, auto; got {raw!r}")
     return _check(raw)
 
 
+_auto = _auto_from_env()
 _backend = _backend_from_env()
 
 
@@ -183,19 +314,31 @@ def get_backend() -> str:
 
 def set_backend(name: str) -> None:
     """Make ``name`` (``"numpy"`` or ``"numba"``) the default backend."""
-    global _backend
-    _backend = _check(name)
+    global _backend, _auto
+    _backend, _auto = _check(name), False
+
+
+def prefer_compiled() -> str:
+    """In ``auto`` mode, make numba the backend of this process and of the workers it starts
+    (:data:`ENV_VAR`): a long run compiles the kernels at once rather than stepping in numpy.
+    No change when a backend was chosen or numba is missing. Returns the backend."""
+    global _backend, _auto
+    if _auto and HAVE_NUMBA:
+        _backend, _auto = "numba", False
+        os.environ[ENV_VAR] = "numba"
+    return _backend
 
 
 @contextmanager
 def use_backend(name: str):
     """``with use_backend("numpy"): ...`` -- the default backend inside the block."""
-    global _backend
-    old, _backend = _backend, _check(name)
+    global _backend, _auto
+    old, _backend = (_backend, _auto), _check(name)
+    _auto = False
     try:
         yield
     finally:
-        _backend = old
+        _backend, _auto = old
 
 
 def resolve(name: str | None) -> str:

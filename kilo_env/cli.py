@@ -398,7 +398,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     return EXIT_OK
 
 
+QUICK_COMMANDS = ("run", "render", "export")
+"""Commands that step a few episodes at most: on a machine without the compiled kernels they
+run the numpy backend (``auto``, :mod:`kilo_env.backend`); the others compile at once."""
+
+
 def _dispatch(args: argparse.Namespace) -> int:
+    if args.command not in QUICK_COMMANDS:
+        from kilo_env import backend
+
+        backend.prefer_compiled()
     check_arguments(args)
     apply_trust_pickle(args)
     if args.command == "run":

@@ -103,8 +103,7 @@ class SwarmSim:
                 or max_neighbours < 1):
             raise ValueError(f"max_neighbours must be an integer >= 1, got {max_neighbours!r}")
         self.backend = _backend.resolve(backend)
-        if self.backend == "numba":
-            _backend.compile_notice()
+        _backend.prepare(self.backend)
         self.config = config
         self.n_swarms = int(n_swarms)
         self.n_robots = config.n_robots

@@ -7,6 +7,8 @@ components, whole trajectories -- and that large swarms never take an ``N x N`` 
 
 from __future__ import annotations
 
+import json
+import os
 import tracemalloc
 
 import numpy as np
@@ -63,7 +65,7 @@ def assert_same_state(x: SwarmSim, y: SwarmSim) -> None:
 # --------------------------------------------------------------------------- backend switch
 
 
-def test_backend_switch_and_validation(monkeypatch):
+def test_backend_switch_and_validation(monkeypatch, tmp_path):
     assert kb.get_backend() in kb.BACKENDS
     with kb.use_backend("numpy"):
         assert SwarmSim(SwarmConfig(n_robots=5)).backend == "numpy"
@@ -78,7 +80,13 @@ def test_backend_switch_and_validation(monkeypatch):
     monkeypatch.setenv(kb.ENV_VAR, "numpy")
     assert kb._backend_from_env() == "numpy"
     monkeypatch.setenv(kb.ENV_VAR, "auto")
-    assert kb._backend_from_env() == "numba"
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))  # no compiled kernels here
+    assert kb._backend_from_env() == "numpy"
+    if kb.HAVE_NUMBA:
+        (tmp_path / kb.STAMP_NAME).write_text(json.dumps({"key": "another version's"}))
+        assert kb._backend_from_env() == "numpy"
+        (tmp_path / kb.STAMP_NAME).write_text(json.dumps({"key": kb.kernels_key()}))
+        assert kb.kernels_cached() and kb._backend_from_env() == "numba"
     monkeypatch.setenv(kb.ENV_VAR, "cuda")
     with pytest.raises(ValueError, match=kb.ENV_VAR):
         kb._backend_from_env()
@@ -87,6 +95,18 @@ def test_backend_switch_and_validation(monkeypatch):
         kb._threads_from_env()
     with pytest.raises(ValueError, match="threads"):
         kb.set_threads(0)
+
+
+def test_prefer_compiled_takes_numba_in_auto_mode_only(monkeypatch):
+    monkeypatch.setattr(kb, "_backend", "numpy")
+    monkeypatch.setattr(kb, "_auto", True)
+    monkeypatch.delenv(kb.ENV_VAR, raising=False)
+    expected = "numba" if kb.HAVE_NUMBA else "numpy"
+    assert kb.prefer_compiled() == expected and kb.get_backend() == expected
+    assert os.environ.get(kb.ENV_VAR) == ("numba" if kb.HAVE_NUMBA else None)  # workers too
+    monkeypatch.setattr(kb, "_auto", False)  # a backend the user chose is kept
+    monkeypatch.setattr(kb, "_backend", "numpy")
+    assert kb.prefer_compiled() == "numpy"
 
 
 # --------------------------------------------------------------------------- pair search
@@ -373,7 +393,16 @@ def test_bench_coldstart_row_summary_and_report_without_timing():
     assert bench.summarise(fake)[0]["met"] is False
     out = io.StringIO()
     bench.print_report(fake, file=out)
-    assert "coldstart, cold cache" in out.getvalue() and "coldstart, warm cache" in out.getvalue()
+    assert "coldstart (numba), cold cache" in out.getvalue()
+    assert "coldstart (numba), warm cache" in out.getvalue()
+    fake["coldstart"].update(mode="auto", warmups=[{"wall_s": 50.0, "cpu_s": 41.0}, None])
+    fake["coldstart"]["cold"]["backend"] = "numpy"
+    out = io.StringIO()
+    bench.print_report(fake, file=out)
+    text = out.getvalue()
+    assert "coldstart (auto), cold cache" in text and "s on numpy" in text
+    assert "background compile took 50.0 s (41.0 s of CPU)" in text
+    assert "background compile did not finish" in text
 
 
 def test_a_kernel_called_with_constants_compiles_once():
