@@ -407,12 +407,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     return EXIT_OK
 
 
+QUICK_COMMANDS = ("run", "render", "export")
+"""Commands that step a few episodes at most: on a machine without the compiled kernels they
+run the numpy backend (``auto``, :mod:`kilo_env.backend`); the others compile at once."""
+
+
 def _dispatch(args: argparse.Namespace) -> int:
     with apply_force(args):  # before the checks: they refuse files kilo-env did not write
         return _dispatch_checked(args)
 
 
 def _dispatch_checked(args: argparse.Namespace) -> int:
+    if args.command not in QUICK_COMMANDS:
+        from kilo_env import backend
+
+        backend.prefer_compiled()
     check_arguments(args)
     apply_trust_pickle(args)
     if args.command == "run":
