@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import json
 import os
-import resource
 import sys
 import tempfile
 import time
@@ -74,14 +73,13 @@ def main() -> int:
     try:
         try:
             os.nice(10)  # the user's own process first
-        except OSError:
+        except (OSError, AttributeError):  # no nice on this system
             pass
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         compile_default_run()
-        ru = resource.getrusage(resource.RUSAGE_SELF)
         stamp = {"key": kb.kernels_key(), "numba": kb.NUMBA_VERSION,
                  "wall_s": round(time.perf_counter() - t0, 3),
-                 "cpu_s": round(ru.ru_utime + ru.ru_stime, 3)}
+                 "cpu_s": round(time.process_time() - c0, 3)}
         fd, name = tempfile.mkstemp(dir=folder, prefix=".kilo_env-kernels.", suffix=".tmp")
         with os.fdopen(fd, "w") as fh:
             json.dump(stamp, fh)
