@@ -25,8 +25,8 @@ from typing import Any
 
 __all__ = ["FORCE_HELP", "OVERWRITE_ENV", "RECORD_NAME", "add_force_argument", "allow_overwrite",
            "apply_force", "atomic_path", "atomic_unit", "atomic_write", "check_writable_dir",
-           "check_writable_file", "fsync_path", "overwrite_enabled", "unguarded",
-           "written_by_kilo_env"]
+           "check_writable_file", "fsync_path", "overwrite_enabled", "recover_units",
+           "adopt", "unguarded", "written_by_kilo_env"]
 
 RECORD_NAME = ".kilo-env-files.json"
 """The record of the files kilo-env wrote in a folder (module docstring)."""
@@ -346,6 +346,14 @@ def _read_record(folder: Path) -> dict[str, str]:
     if data.get("format") != RECORD_FORMAT or not isinstance(files, dict):
         return {}
     return {k: v for k, v in files.items() if isinstance(k, str) and isinstance(v, str)}
+
+
+def adopt(paths: list[Path]) -> None:
+    """Enter the existing regular files of ``paths`` in their folders' records as they are
+    now: a command that continues its own earlier output (``train --resume`` of a run from
+    before the record existed) takes it as written by kilo-env."""
+    _record({Path(p): _sha256(Path(p)) for p in paths
+             if Path(p).is_file() and not Path(p).is_symlink()})
 
 
 def written_by_kilo_env(path: str | os.PathLike) -> bool:

@@ -46,7 +46,7 @@ from stable_baselines3.common.logger import Logger, configure
 from stable_baselines3.common.utils import set_random_seed
 from stable_baselines3.common.vec_env import VecNormalize
 
-from kilo_env.atomic import atomic_unit
+from kilo_env.atomic import adopt, atomic_unit, recover_units
 from kilo_env.training.callbacks import (
     CheckpointCallback,
     EpisodeMetricsCallback,
@@ -112,6 +112,15 @@ RESUME_STREAM = 1_000_000
 IMITATION_STREAM = 2_000_000
 """Seed stream of the warm start's teacher episodes."""
 IMITATION_FILE = "imitation.json"
+
+
+def run_files(run_dir: Path) -> list[Path]:
+    """The top-level files a run writes in ``run_dir`` (checkpoints aside)."""
+    from kilo_env.training.select import SELECT_FILE
+
+    model = run_dir / MODEL_FILE
+    names = (NORMALIZE_FILE, CONFIG_FILE, SUMMARY_FILE, IMITATION_FILE, SELECT_FILE)
+    return [model, *data_paths(model), *(run_dir / n for n in names)]
 """What the warm start did (settings, samples, action accuracy and losses per epoch)."""
 
 
@@ -236,11 +245,13 @@ def train(config: TrainConfig, out_dir: str | Path, resume: bool = False,
     run_dir = Path(out_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     with run_lock(run_dir):
+        recover_units(run_dir)  # first: a unit's journaled temporary files are not stale
         for path in remove_stale_temp_files(run_dir):
             notice(f"removed {path} (left by a run killed while writing it)")
         state = None
         if resume:
             saved = check_resume_config(config, run_dir, CONFIG_FILE)
+            adopt(run_files(run_dir))  # its own run, perhaps from before the record existed
             state = resume_checkpoint(run_dir, config.stage_bounds())
             if state is None:
                 notice(f"no checkpoint in {run_dir / CHECKPOINT_DIR}; starting from step 0")

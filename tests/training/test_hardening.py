@@ -158,6 +158,29 @@ def test_a_corrupt_checkpoint_model_is_not_resumed_from(tmp_path, capsys):
     assert starts.starts[0] == 320
 
 
+def test_a_run_from_before_the_record_resumes_but_a_new_run_refuses_its_files(tmp_path,
+                                                                             capsys):
+    """Issue 19: ``--resume`` continues a run whose files carry no record (written before it
+    existed): the run is its own. A new run into a folder holding a config.json kilo-env did
+    not write refuses it and leaves it as it was."""
+    from kilo_env.atomic import RECORD_NAME, written_by_kilo_env
+
+    interrupted_run(tmp_path)
+    (tmp_path / RECORD_NAME).unlink()
+    assert not written_by_kilo_env(tmp_path / "config.json")
+    train(tiny_config(total_steps=1920), tmp_path, resume=True, progress=False,
+          tensorboard=False)
+    assert written_by_kilo_env(tmp_path / "model.zip")
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "config.json").write_text('{"mine": true}')
+    capsys.readouterr()
+    assert cli("--out", str(other), "--total-steps", "640") == 1
+    err = capsys.readouterr().err
+    assert str(other / "config.json") in err and "--force" in err
+    assert (other / "config.json").read_text() == '{"mine": true}'
+
+
 # ------------------------------------------------ 3. + 6. kills: stale temp files, kill -9 + resume
 def _spawn_train(config: TrainConfig, run: Path, tmp: Path, prelude: str = ""):
     """``kilo-env train`` of ``config`` in a subprocess (``prelude``: code run first)."""
