@@ -25,8 +25,8 @@ from typing import Any
 
 __all__ = ["FORCE_HELP", "OVERWRITE_ENV", "RECORD_NAME", "add_force_argument", "allow_overwrite",
            "apply_force", "atomic_path", "atomic_unit", "atomic_write", "check_writable_dir",
-           "check_writable_file", "fsync_path", "overwrite_enabled", "recover_units",
-           "adopt", "unguarded", "written_by_kilo_env"]
+           "check_writable_file", "fsync_path", "overwrite_enabled", "pid_alive",
+           "recover_units", "adopt", "unguarded", "written_by_kilo_env"]
 
 RECORD_NAME = ".kilo-env-files.json"
 """The record of the files kilo-env wrote in a folder (module docstring)."""
@@ -193,9 +193,12 @@ def _write_journals(folders: list[Path], pending: list[_Pending]) -> list[Path]:
 
 def recover_units(folder: str | os.PathLike) -> int:
     """Finish the renames of every unit whose writer died mid-way (its journal in ``folder``,
-    its process gone): each listed temporary file still there is renamed into place and
-    entered in the record, then the unit's journals are removed. Returns the files renamed."""
+    its process gone): each listed temporary file still there (a temporary name of
+    :func:`atomic_path`, beside its target, both under ``folder``: a journal never moves a
+    file elsewhere) is renamed into place and entered in the record, then the unit's journals
+    are removed. Returns the files renamed."""
     folder = Path(folder)
+    root = folder.resolve()
     try:
         entries = [p for p in folder.iterdir() if p.name.startswith(JOURNAL_PREFIX)
                    and p.suffix == ".json" and p.is_file() and not p.is_symlink()]
@@ -210,7 +213,7 @@ def recover_units(folder: str | os.PathLike) -> int:
             ok = data.get("format") == JOURNAL_FORMAT and isinstance(renames, list)
         except (OSError, ValueError, KeyError, TypeError):
             continue
-        if not ok or data.get("host") != host or _alive(pid):
+        if not ok or data.get("host") != host or pid_alive(pid):
             continue  # another machine's, or a writer still renaming
         done: dict[Path, str | None] = {}
         for item in renames:
@@ -220,7 +223,10 @@ def recover_units(folder: str | os.PathLike) -> int:
                 continue
             if not isinstance(digest, str):
                 digest = None
-            if tmp.name.startswith(".") and tmp.parent == path.parent and tmp.is_file():
+            if not (tmp.parent == path.parent and path.parent.resolve().is_relative_to(root)):
+                continue
+            if tmp.name.startswith(".") and ".tmp" in tmp.name and tmp.is_file() and (
+                    not tmp.is_symlink()):
                 os.replace(tmp, path)
                 done[path] = digest
                 renamed += 1
@@ -235,8 +241,11 @@ def recover_units(folder: str | os.PathLike) -> int:
     return renamed
 
 
-def _alive(pid: int) -> bool:
-    """Whether process ``pid`` runs (or cannot be told apart from one that does)."""
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (or cannot be told apart from one that does; this process
+    counts as running)."""
+    if pid <= 0:
+        return False
     if pid == os.getpid():
         return True
     try:

@@ -160,23 +160,15 @@ def kernels_cached() -> bool:
     return isinstance(data, dict) and data.get("key") == kernels_key()
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, OSError):
-        return True
-    return True
-
-
 def warmup_running() -> bool:
     """Whether a warm-up process holds :data:`WARMUP_LOCK` (and is alive)."""
     try:
         pid = int((stamp_dir() / WARMUP_LOCK).read_text().strip() or "0")
     except (OSError, ValueError):
         return False
-    return pid > 0 and _pid_alive(pid)
+    from kilo_env.atomic import pid_alive
+
+    return pid_alive(pid)
 
 
 def start_warmup() -> bool:

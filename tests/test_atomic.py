@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import json
+import os
 import subprocess
 import sys
 
@@ -18,6 +19,7 @@ from kilo_env.atomic import (
     atomic_write,
     check_writable_dir,
     check_writable_file,
+    recover_units,
     written_by_kilo_env,
 )
 
@@ -204,3 +206,22 @@ def test_a_writer_killed_between_renames_is_finished_by_the_next_command(tmp_pat
         "new a.json", "new b.csv", "new sub/c.png"]
     assert not list(out.rglob(".kilo-env-unit.*")) and not list(out.rglob("*.tmp*"))
     assert all(written_by_kilo_env(out / n) for n in ("a.json", "b.csv", "sub/c.png"))
+
+
+def test_a_planted_journal_never_moves_a_file_out_of_its_folder(tmp_path):
+    out, elsewhere = tmp_path / "out", tmp_path / "elsewhere"
+    out.mkdir()
+    elsewhere.mkdir()
+    (elsewhere / "keep.txt").write_text("keep")
+    (elsewhere / ".evil.x.tmp.txt").write_text("evil")
+    (out / ".plain.txt").write_text("not a temporary name")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    journal = {"format": "kilo-env-unit", "pid": dead.pid, "host": os.uname().nodename,
+               "renames": [[str(elsewhere / ".evil.x.tmp.txt"), str(elsewhere / "keep.txt"),
+                            None],
+                           [str(out / ".plain.txt"), str(out / "a.txt"), None]]}
+    (out / ".kilo-env-unit.planted.json").write_text(json.dumps(journal))
+    assert recover_units(out) == 0
+    assert (elsewhere / "keep.txt").read_text() == "keep" and not (out / "a.txt").exists()
+    assert not (out / ".kilo-env-unit.planted.json").exists()
