@@ -187,10 +187,10 @@ def start_warmup() -> bool:
         log = open(folder / "kilo_env-kernels.log", "wb")  # noqa: SIM115 - the child's
     except OSError:
         return False
-    with log:
+    with log:  # run from beside this package, so the child imports this very code
         subprocess.Popen([sys.executable, "-m", "kilo_env.warmup"], env=env,
-                         stdin=subprocess.DEVNULL, stdout=log, stderr=log,
-                         start_new_session=True, close_fds=True)
+                         cwd=Path(__file__).resolve().parents[1], stdin=subprocess.DEVNULL,
+                         stdout=log, stderr=log, start_new_session=True, close_fds=True)
     return True
 
 
