@@ -233,9 +233,10 @@ def recover_units(folder: str | os.PathLike) -> int:
             elif digest is not None and path.is_file() and _sha256(path) == digest:
                 done[path] = digest  # renamed before the writer died, not yet recorded
         _record(done)
+        raw = journal.read_bytes()  # the unit's journals in its other folders hold the same
         for other in {Path(item[1]).parent for item in renames if len(item) > 1}:
             for j in other.glob(f"{JOURNAL_PREFIX}*.json"):
-                if j.read_bytes() == journal.read_bytes() and j != journal:
+                if j != journal and j.read_bytes() == raw:
                     j.unlink(missing_ok=True)
         journal.unlink(missing_ok=True)
     return renamed
@@ -266,20 +267,31 @@ def _check_replaceable(path: Path, guard: bool = True) -> None:
         raise IsADirectoryError(errno.EISDIR, "Is a folder, not a file", str(path))
     if os.path.lexists(path) and not path.is_symlink() and not path.is_file():
         raise OSError(errno.EINVAL, "Not a regular file (a device, pipe or socket)", str(path))
-    if guard and os.path.lexists(path) and not overwrite_enabled() and not (
-            written_by_kilo_env(path)):
-        what = "is a symlink" if path.is_symlink() else "exists"
-        raise FileExistsError(errno.EEXIST, f"{what} and kilo-env did not write it (or it was "
-                              "changed since): choose another output, or pass --force to "
-                              "replace it", str(path))
+    reason = _foreign(path) if guard else None
+    if reason is not None:
+        raise FileExistsError(errno.EEXIST, reason, str(path))
+
+
+def _foreign(path: Path) -> str | None:
+    """Why ``path`` may not be replaced (it is there, kilo-env did not write it as it is, and
+    ``--force`` is off), or None."""
+    if not os.path.lexists(path) or overwrite_enabled() or written_by_kilo_env(path):
+        return None
+    return (f"{'is a symlink' if path.is_symlink() else 'exists'} and kilo-env did not write "
+            "it (or it was changed since): choose another output, or pass --force to replace "
+            "it")
+
+
+def _symlinked_parent(path: Path) -> bool:
+    """Whether the folder ``path`` is in (not ``.``) is itself a symlink."""
+    return str(path.parent) not in ("", ".") and path.parent.is_symlink()
 
 
 def _check_parent(path: Path) -> None:
     """A file is never written in a folder reached through a symlink (the folder itself)."""
-    parent = path.parent
-    if str(parent) not in ("", ".") and parent.is_symlink():
+    if _symlinked_parent(path):
         raise OSError(errno.ELOOP, "the folder is a symlink: kilo-env never writes through "
-                      f"one; give the folder itself ({parent.resolve()})", str(parent))
+                      f"one; give the folder itself ({path.parent.resolve()})", str(path.parent))
 
 
 # ---------------------------------------------------------------------- the record
@@ -489,11 +501,9 @@ def check_writable_dir(path: str | os.PathLike, what: str = "--out",
 
 
 def _check_not_foreign(path: Path, what: str) -> None:
-    if os.path.lexists(path) and not overwrite_enabled() and not written_by_kilo_env(path):
-        kind = "is a symlink" if path.is_symlink() else "exists"
-        raise ValueError(f"{what}: {path} {kind} and kilo-env did not write it (or it was "
-                         "changed since): choose another output, or pass --force to replace "
-                         "it")
+    reason = _foreign(path)
+    if reason is not None:
+        raise ValueError(f"{what}: {path} {reason}")
 
 
 def _check_dir(path: Path, what: str, shown: Path) -> Path:
@@ -520,7 +530,7 @@ def check_writable_file(path: str | os.PathLike, what: str = "--out") -> Path:
         raise ValueError(f"{what} {path} is not a regular file (a device, pipe or socket is "
                          "never replaced)")
     _check_dir(path.parent, what, path)
-    if path.parent.is_symlink() and str(path.parent) not in ("", "."):
+    if _symlinked_parent(path):
         raise ValueError(f"{what} {path}: its folder is a symlink: kilo-env never writes "
                          f"through one; give the folder itself ({path.parent.resolve()})")
     _check_not_foreign(path, what)

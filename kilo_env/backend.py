@@ -125,9 +125,9 @@ def _cache_roots() -> list[Path]:
 def stamp_dir() -> Path:
     """The folder of :data:`STAMP_NAME` and :data:`WARMUP_LOCK`: ``NUMBA_CACHE_DIR``, else
     the package's ``__pycache__`` (where numba writes), else numba's user cache directory."""
-    roots = _cache_roots()
     if os.environ.get("NUMBA_CACHE_DIR"):
-        return roots[0]
+        return Path(os.environ["NUMBA_CACHE_DIR"])
+    roots = _cache_roots()
     return roots[0] / "__pycache__" if len(roots) == 1 else roots[-1] / "kilo_env"
 
 
