@@ -1,18 +1,20 @@
 """The default recipe: random fields, 40 robots, a warm start by imitation of the paper's
-controller (its text variant) with DAgger, then PPO, then checkpoint selection on the
-``train`` suite; a robot-sized network. Under 30 minutes per seed on 2 CPU cores.
+controller (its firmware variant with the paper text's nearest-neighbour distance rule) with
+DAgger, then PPO, then checkpoint selection on the ``train`` suite; a robot-sized network.
+Under 30 minutes per seed on 2 CPU cores.
 
 Design (docs/TRAINING.md has the protocol tables behind every choice):
 
 - **fields**: ``field="random"`` -- every swarm draws a new field from the ``train``
   distribution (cones, ridges, ramps, 1-4 Gaussians on a random background and gain; ground
   truth 120..900) at every reset, so no light level is the answer: a policy must estimate;
-- **warm start**: the network first imitates the paper's controller in its text variant
-  (3 teacher episodes of 1000 s per swarm, 10 epochs), then 2 DAgger rounds (the student
-  plays 3 episodes, the teacher labels its states, 3 epochs on all the data): cloning alone
-  only sees the teacher's states. The text variant is the teacher because the firmware
-  variant's student was much worse on the ``paper`` suite (1.58 against 0.30 mean spatial
-  E_A) while both beat the paper's controller on ``train``;
+- **warm start**: the network first imitates the paper's controller (3 teacher episodes of
+  1000 s per swarm, 10 epochs), then 2 DAgger rounds (the student plays 3 episodes, the
+  teacher labels its states, 3 epochs on all the data): cloning alone only sees the
+  teacher's states. The teacher is the firmware variant with ``distance_rule="nearest"``
+  (:data:`RECIPE_TEACHER`): of the scripted variants tried on the ``train`` and ``paper``
+  suites (never on ``test``), the one better than the text variant on both; the firmware
+  variant itself is better on ``train`` but twice as bad on ``paper``, and so was its student;
 - **observation**: every slot, the clock as robot time / 1000 s (``clock="absolute"``): the
   teacher's phases are timed, so the student needs the time;
 - **reward**: ``reward="local"``, terms information accuracy, spatial accuracy and lost
@@ -33,6 +35,8 @@ from __future__ import annotations
 from kilo_env.training.config import PPOSettings, Stage, TrainConfig
 
 RECIPE_WEIGHTS = {"spatial_accuracy": 1.0, "accuracy": 1.0, "lost": 1.5}
+RECIPE_TEACHER = {"variant": "firmware", "distance_rule": "nearest"}
+"""The warm start's teacher: :class:`~kilo_env.baselines.paper.PaperParams` keywords."""
 
 
 def recipe() -> TrainConfig:
@@ -50,7 +54,7 @@ def recipe() -> TrainConfig:
         norm_obs=True,
         norm_reward=True,
         reward_scale_by_n=True,
-        warm_start={"teacher": "paper", "teacher_kwargs": {"variant": "text"}, "rounds": 3,
+        warm_start={"teacher": "paper", "teacher_kwargs": dict(RECIPE_TEACHER), "rounds": 3,
                     "epochs": 10, "learning_rate": 1e-3, "n_robots": 40, "max_cycles": 1000,
                     "dagger_rounds": 2, "dagger_epochs": 3},
         deploy_sampling="motion",

@@ -162,3 +162,22 @@ def test_a_config_file_replaces_the_recipe_it_is_not_merged(tmp_path):
     assert cfg.total_steps == 1000
     assert cfg.warm_start == TrainConfig().warm_start == {} != recipe().warm_start
     assert cfg.env == TrainConfig().env
+
+
+def test_every_documented_config_loads_and_the_chosen_variant_is_the_recipe():
+    """docs/TRAINING.md's variant configs are valid TrainConfigs, and R4's (the recipe's
+    measured runs) is the default recipe itself, so its protocol numbers are the recipe's."""
+    from pathlib import Path
+
+    from kilo_env.baselines.paper import PaperParams
+    from kilo_env.training.recipe import RECIPE_TEACHER
+
+    configs = sorted((Path(__file__).parents[2] / "docs" / "configs").glob("*.json"))
+    assert len(configs) >= 10
+    loaded = {path.stem: TrainConfig.load(path) for path in configs}
+    assert loaded["issue18_r4_teacher_nearest"].to_dict() == recipe().to_dict()
+    assert loaded["issue18_v3"].to_dict() != recipe().to_dict()  # the previous recipe
+    teacher = PaperParams(**recipe().warm_start_settings()["teacher_kwargs"])
+    assert (teacher.variant, teacher.distance_rule) == ("firmware", "nearest") == (
+        RECIPE_TEACHER["variant"], RECIPE_TEACHER["distance_rule"])
+    assert teacher.weights == "firmware"  # every other field keeps the firmware's value
