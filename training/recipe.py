@@ -13,7 +13,7 @@ Design (docs/TRAINING.md has the protocol tables behind every choice):
   teacher labels its states, 3 epochs on all the data): cloning alone only sees the
   teacher's states. The teacher is the firmware variant with ``distance_rule="nearest"``
   (:data:`RECIPE_TEACHER`): of the scripted variants tried on the ``train`` and ``paper``
-  suites (never on ``test``), the one better than the text variant on both; the firmware
+  suites (never on ``test``), the simplest one better than the text variant on both; the firmware
   variant itself is better on ``train`` but twice as bad on ``paper``, and so was its student;
 - **observation**: every slot, the clock as robot time / 1000 s (``clock="absolute"``): the
   teacher's phases are timed, so the student needs the time;
