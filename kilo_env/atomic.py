@@ -168,19 +168,13 @@ def _write_journals(folders: list[Path], pending: list[_Pending]) -> list[Path]:
     """One journal per folder of the unit, each listing every rename, on disk before any."""
     for folder in folders:
         recover_units(folder)
-    text = json.dumps({"format": JOURNAL_FORMAT, "pid": os.getpid(), "host": os.uname().nodename
-                       if hasattr(os, "uname") else "", "renames": [
-                           [str(tmp.absolute()), str(path.absolute()), digest]
-                           for tmp, path, digest in pending]})
-    journals = []
+    text = json.dumps({"format": JOURNAL_FORMAT, "pid": os.getpid(), "host": _host(),
+                       "renames": [[str(tmp.absolute()), str(path.absolute()), digest]
+                                   for tmp, path, digest in pending]})
+    journals: list[Path] = []
     try:
         for folder in folders:
-            fd, name = tempfile.mkstemp(dir=folder, prefix=JOURNAL_PREFIX, suffix=".json")
-            journals.append(Path(name))
-            with os.fdopen(fd, "w", encoding="utf-8") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
+            _synced_file(folder, JOURNAL_PREFIX, ".json", text, journals)
             fsync_path(folder)
     except BaseException:
         for journal in journals:
@@ -204,7 +198,7 @@ def recover_units(folder: str | os.PathLike) -> int:
                    and p.suffix == ".json" and p.is_file() and not p.is_symlink()]
     except OSError:
         return 0
-    host = os.uname().nodename if hasattr(os, "uname") else ""
+    host = _host()
     renamed = 0
     for journal in entries:
         try:
@@ -240,6 +234,23 @@ def recover_units(folder: str | os.PathLike) -> int:
                     j.unlink(missing_ok=True)
         journal.unlink(missing_ok=True)
     return renamed
+
+
+def _host() -> str:
+    """This machine's name, as journals record their writer's."""
+    return os.uname().nodename if hasattr(os, "uname") else ""
+
+
+def _synced_file(folder: Path, prefix: str, suffix: str, text: str, made: list[Path]) -> Path:
+    """A new file in ``folder`` holding ``text``, flushed to disk; its path is appended to
+    ``made`` as soon as it exists (so a failed write can still be removed)."""
+    fd, name = tempfile.mkstemp(dir=folder, prefix=prefix, suffix=suffix)
+    made.append(Path(name))
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        fh.write(text)
+        fh.flush()
+        os.fsync(fh.fileno())
+    return Path(name)
 
 
 def pid_alive(pid: int) -> bool:
@@ -420,18 +431,16 @@ def _update_record(folder: Path, entries: dict[str, str]) -> None:
         text = json.dumps({"format": RECORD_FORMAT, "version": 1,
                            "files": dict(sorted(files.items()))}, indent=1) + "\n"
         rec = folder / RECORD_NAME
-        tmp_fd, name = tempfile.mkstemp(dir=folder, prefix=".kilo-env-files.", suffix=".tmp")
+        made: list[Path] = []
         try:
-            with os.fdopen(tmp_fd, "w", encoding="utf-8") as fh:
-                fh.write(text)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.chmod(name, 0o666 & ~_umask())
+            tmp = _synced_file(folder, ".kilo-env-files.", ".tmp", text, made)
+            os.chmod(tmp, 0o666 & ~_umask())
             if rec.is_symlink():
                 rec.unlink()
-            os.replace(name, rec)
+            os.replace(tmp, rec)
         except BaseException:
-            Path(name).unlink(missing_ok=True)
+            for leftover in made:
+                leftover.unlink(missing_ok=True)
             raise
     finally:
         os.close(fd)

@@ -138,6 +138,19 @@ class Suite:
     def env_kwargs(self, f: SuiteField) -> dict[str, Any]:
         return {"n_robots": self.robots, "max_cycles": self.max_cycles, "field": f.spec}
 
+    def episode_task(self, spec: str, f: SuiteField, seed: int, k: int,
+                     policy_kwargs: dict[str, Any] | None = None, record_every: int | None = None,
+                     fingerprint: str = "") -> Any:
+        """Episode ``k`` of field ``f`` under evaluation seed ``seed`` as an
+        :class:`~.sweep.EpisodeTask` of the policy ``spec`` (module docstring: its seeds);
+        ``record_every`` defaults to the episode length (the first and the final step)."""
+        from kilo_env.baselines.experiments.sweep import EpisodeTask
+
+        return EpisodeTask(spec, self.env_kwargs(f), self.field_seed(seed, f.index), k,
+                           dict(policy_kwargs or {}),
+                           self.max_cycles if record_every is None else record_every,
+                           fingerprint)
+
     def with_overrides(self, episodes: int | None = None, max_cycles: int | None = None,
                        robots: int | None = None,
                        fields: Sequence[str] | None = None) -> Suite:
@@ -328,7 +341,7 @@ def run_suites(policies: Sequence[str | PolicySpec], suites: Sequence[str | Suit
     ``{suite name: {policy label: SuiteResult}}``. Each policy plays the same episodes
     (module docstring); ``workers`` / ``backend`` / ``address`` / ``cache_dir``: as
     :func:`~.harness.evaluate`."""
-    from kilo_env.baselines.experiments.sweep import EpisodeTask, policy_fingerprint, run_tasks
+    from kilo_env.baselines.experiments.sweep import policy_fingerprint, run_tasks
 
     specs = [_as_spec(p, None) for p in policies]
     labels = [p.label for p in specs]
@@ -345,9 +358,8 @@ def run_suites(policies: Sequence[str | PolicySpec], suites: Sequence[str | Suit
             fingerprint = policy_fingerprint(p.spec)
             for f in s.fields:
                 for k in range(s.episodes):
-                    # record_every = max_cycles: only the first and the final step are kept
-                    tasks.append(EpisodeTask(p.spec, s.env_kwargs(f), s.field_seed(seed, f.index),
-                                             k, dict(p.kwargs), s.max_cycles, fingerprint))
+                    tasks.append(s.episode_task(p.spec, f, seed, k, p.kwargs,
+                                                fingerprint=fingerprint))
                     where.append((s.name, p.label, f.name))
     from tqdm import tqdm
 

@@ -195,8 +195,11 @@ def _cached_policy(task: EpisodeTask, env: Any) -> Any:
     return _POLICY_CACHE[key]
 
 
-def run_task(task: EpisodeTask) -> EpisodeResult:
-    """Play one episode (in whatever process this runs)."""
+def run_task(task: EpisodeTask,
+             extra: Callable[[Any, int, dict[str, float]], dict[str, float]] | None = None,
+             ) -> EpisodeResult:
+    """Play one episode (in whatever process this runs). ``extra(env, t, row)``: more columns
+    for every recorded row of metrics (:mod:`.trace`)."""
     import kilo_env
     from kilo_env.baselines.paper import Phase
     from kilo_env.baselines.policy import episode_seed, run_episode
@@ -215,6 +218,8 @@ def run_task(task: EpisodeTask) -> EpisodeResult:
             counts = np.bincount(policy.phase, minlength=len(Phase))
             for ph in Phase:
                 row[f"n_{ph.name.lower()}"] = int(counts[ph])
+        if extra is not None:
+            row.update(extra(env_, t, row))
         rows.append(row)
         if task.radial:
             radial.append(radial_distribution(env_.positions, bins=RADIAL_BINS)[0])

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from kilo_env.baselines.experiments.suites import SUITE_NAMES, Suite, suite
-from kilo_env.baselines.policy import episode_seed, run_episode
+from kilo_env.baselines.experiments.sweep import run_task
 from kilo_env.checks import int_at_least
 
 __all__ = ["trace_episode", "main"]
@@ -31,16 +31,14 @@ COLUMNS = ("t", "E_A_spatial", "giant", "in_roi", "reading_min", "reading_med", 
            "estimate_min", "estimate_med", "estimate_max", "worst_share")
 
 
-def _row(env: Any, t: int) -> dict[str, float]:
-    m = env.metrics()
+def _swarm(env: Any, t: int, row: dict[str, float]) -> dict[str, float]:
+    """The trace's columns beyond ``env.metrics()`` (:func:`~.sweep.run_task`'s ``extra``)."""
     sim = env.unwrapped.sim
     light = np.ravel(np.asarray(sim.light, dtype=np.float64))
     est = np.ravel(np.asarray(sim.estimate, dtype=np.float64))
-    sq = (light - float(m["z_gt"])) ** 2
+    sq = (light - float(row["z_gt"])) ** 2
     total = float(sq.sum())
-    return {"t": t, "E_A_spatial": float(m["spatial_accuracy_error_norm"]),
-            "giant": float(m["giant_component"]), "in_roi": float(m["robots_in_roi"]),
-            "reading_min": float(light.min()), "reading_med": float(np.median(light)),
+    return {"t": t, "reading_min": float(light.min()), "reading_med": float(np.median(light)),
             "reading_max": float(light.max()), "estimate_min": float(est.min()),
             "estimate_med": float(np.median(est)), "estimate_max": float(est.max()),
             "worst_share": float(sq.max() / total) if total > 0 else 0.0}
@@ -51,10 +49,7 @@ def trace_episode(policy: str, suite_name: str | Suite, field_name: str, episode
                   policy_kwargs: dict[str, Any] | None = None) -> list[dict[str, float]]:
     """The rows of one episode (``episode`` of field ``field_name`` of the suite, evaluation
     seed ``seed``) played by ``policy`` (a :func:`kilo_env.baselines.make_policy` spec), every
-    ``every`` steps and the last."""
-    import kilo_env
-    from kilo_env.baselines import make_policy
-
+    ``every`` steps and the last: the suite's own episode task (:meth:`.Suite.episode_task`)."""
     s = suite(suite_name)
     names = [f.name for f in s.fields]
     if field_name not in names:
@@ -62,21 +57,11 @@ def trace_episode(policy: str, suite_name: str | Suite, field_name: str, episode
                          f"{', '.join(names)}")
     episode = int_at_least("episode", episode, 0)
     every = int_at_least("every", every, 1)
-    f = s.fields[names.index(field_name)]
-    env = kilo_env.parallel_env(**s.env_kwargs(f))
-    try:
-        pol = make_policy(policy, env=env, **dict(policy_kwargs or {}))
-        rows: list[dict[str, float]] = []
-
-        def record(env_: Any, t: int) -> None:
-            if t % every == 0 or not env_.agents:
-                rows.append(_row(env_, t))
-
-        run_episode(env, pol, seed=episode_seed(s.field_seed(seed, f.index), episode),
-                    on_step=record)
-    finally:
-        env.close()
-    return rows
+    task = s.episode_task(policy, s.fields[names.index(field_name)], seed, episode,
+                          policy_kwargs, record_every=every)
+    return [{**row, "E_A_spatial": row["spatial_accuracy_error_norm"],
+             "giant": row["giant_component"], "in_roi": row["robots_in_roi"]}
+            for row in run_task(task, extra=_swarm).rows]
 
 
 def format_rows(rows: Sequence[dict[str, float]]) -> str:
